@@ -1,0 +1,5 @@
+import sys
+
+from minifab.agents.cli import main
+
+sys.exit(main())

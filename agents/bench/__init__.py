@@ -1,0 +1,1 @@
+"""Benchmarks for `minifab bench ...`: each module defines `register(subparsers)`."""

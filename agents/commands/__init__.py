@@ -1,0 +1,1 @@
+"""Subcommands of the `minifab` CLI: each module defines `register(subparsers)`."""

@@ -1,0 +1,1 @@
+"""Example factory layouts shipped with minifab (package data)."""

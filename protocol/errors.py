@@ -1,0 +1,7 @@
+"""Errors raised by the protocol package."""
+
+from __future__ import annotations
+
+
+class ProtocolError(Exception):
+    """Base class of every error of the protocol package that a user may see."""
