@@ -58,8 +58,8 @@ class ConvexDomain:
         return len(self.offsets)
 
     def beta(self, x) -> np.ndarray:
-        """β_i(x) = l_iᵀx − c_i for every face (eq. 7); all ≥ 0 inside 𝒫."""
-        return self.normals @ np.asarray(x, dtype=float) - self.offsets
+        """β_i(x) = l_iᵀx − c_i for every face (eq. 7); all ≥ 0 inside 𝒫. x is (3,) or (n, 3) → (N,) or (n, N)."""
+        return np.asarray(x, dtype=float) @ self.normals.T - self.offsets
 
     def margin(self, x) -> float:
         """min_i β_i(x): the distance to the nearest face (negative outside)."""

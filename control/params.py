@@ -31,15 +31,15 @@ class ControllerParams:
     alpha: tuple[float, float, float] = (0.05, 0.02, 0.01)
     vstar: tuple[float, float, float] = (1.0, 1.0, 0.5)
     velocity_norm: tuple[float, float, float] = (1.0, 1.0, 4.0)
-    eps_s: float = 0.05
+    eps_s: float = 1e-4
     field: str = "paper"
     envelope: Envelope = dataclasses.field(default=TABLE1_ENVELOPE)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.k) and self.k > 0):
             raise ControlError(f"k must be a positive finite gain, got {self.k!r}")
-        if not (0 < self.eps_s < 1):
-            raise ControlError(f"eps_s must lie in (0, 1), got {self.eps_s!r}")
+        if not (np.isfinite(self.eps_s) and self.eps_s > 0):
+            raise ControlError(f"eps_s must be a positive finite number of seconds, got {self.eps_s!r}")
         object.__setattr__(self, "alpha", _triple("alpha", self.alpha))
         object.__setattr__(self, "vstar", _triple("vstar", self.vstar))
         object.__setattr__(self, "velocity_norm", _triple("velocity_norm", self.velocity_norm))

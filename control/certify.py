@@ -1,0 +1,323 @@
+"""Certification of one convex area and goal: the parameters the paper leaves to the designer, computed.
+
+`certify(domain, goal, params)` returns a `Certificate` or raises `CertificationError` naming the condition, the
+face and the point found. What it establishes (docs/control.md derives each bound):
+
+- (8): V l_i ∥ l_i for every face (the velocity norm is aligned with the boundaries).
+- (3) on the field: V* scaled by s ≤ 1 so that sup_𝒫 ‖v̂‖_V ≤ ρ (`SPEED_MARGIN`), by an upper bound from dense
+  sampling of the polygon's edges plus a Lipschitz margin (the maximum lies on the boundary: ‖v̂‖_V grows with
+  every |e_j|).
+- footnote 1: U₁ = sup_𝒫 Υ(Dv̂ v̂) < 1, exactly over the bounding box, face by face (separable per axis).
+- (21) with a slab: l_iᵀv̂ > 0 not only on face i but on the slab {x ∈ 𝒫 : 0 ≤ β_i(x) ≤ b}; the velocity
+  controller then provably keeps x ∈ 𝒫 from any state whose clearance min_i β_i exceeds ‖w‖/λ_w (see below).
+- ε_w so that Υ(ζ Dv̂ ẋ) ≤ U₁ + ε_w B < 1 on 𝒩_w (13), with B = max_i ‖D ∘ q_i‖, D_j = sup |∂v̂_j/∂x_j|.
+- ε_v so that Υ(u) ≤ 1 on 𝒩_v (12) with σ = 1: U₁ + r_v max_i ‖(k + D) ∘ q_i‖ ≤ 1, r_v = √(2 ε_v).
+- k > 2 max_j D_j, which makes 𝒩_v invariant under Φ_V (so the mode never returns from `v` to `vw`).
+- λ_w, a lower bound on the decay rate of ‖w‖ under Φ_V (Prop. 1), so that ∫‖w‖dt ≤ ‖w₀‖/λ_w ≤ b.
+- ρ + 2 √(max V) · max(ε_w, r_v) ≤ 1, so (3) holds on all of 𝒩_v ∪ 𝒩_w.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from minifab.control.domain import ConvexDomain
+from minifab.control.errors import CertificationError
+from minifab.control.field import make_field
+from minifab.control.params import DEFAULT_PARAMS, ControllerParams
+
+#: sup_𝒫 ‖v̂‖_V after scaling V*: the field's top speed as a fraction of the velocity limit (3).
+SPEED_MARGIN = 0.95
+#: Fraction of the acceleration capability left for feedback on 𝒩_w (the feed-forward may use the rest).
+FEEDFORWARD_SHARE = 0.5
+#: Samples per polygon edge for the sampled suprema / infima (plus a Lipschitz margin).
+EDGE_SAMPLES = 4001
+#: Samples across the slab of (21).
+SLAB_SAMPLES = 9
+
+
+@dataclass(frozen=True)
+class Check:
+    """One certified condition: its name, whether it holds, the worst value and where it was found."""
+
+    name: str
+    passed: bool
+    value: float
+    limit: float
+    face: int | None = None
+    point: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "passed", bool(self.passed))
+        object.__setattr__(self, "value", float(self.value))
+        object.__setattr__(self, "limit", float(self.limit))
+        if self.face is not None:
+            object.__setattr__(self, "face", int(self.face))
+        if self.point is not None:
+            object.__setattr__(self, "point", tuple(float(c) for c in self.point))
+
+    def as_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "passed": self.passed,
+            "value": self.value,
+            "limit": self.limit,
+            "face": self.face,
+            "point": list(self.point) if self.point is not None else None,
+        }
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Everything the hybrid controller needs for one area and goal, with the checks that justify it."""
+
+    domain: ConvexDomain
+    goal: tuple[float, float, float]
+    params: ControllerParams
+    vstar: tuple[float, float, float]  # scaled V*
+    vstar_scale: float
+    eps_v: float
+    eps_w: float
+    slab: float  # b of the slab (21) condition
+    clearance_rate: float  # λ_w
+    feedforward_bound: float  # U₁ = sup Υ(Dv̂ v̂)
+    speed_bound: float  # sup ‖v̂‖_V after scaling
+    checks: tuple[Check, ...]
+
+    @property
+    def field(self):
+        return make_field(self.params.field, self.goal, self.params.alpha, self.vstar)
+
+    @property
+    def r_v(self) -> float:
+        return math.sqrt(2.0 * self.eps_v)
+
+    def as_dict(self) -> dict:
+        return {
+            "vstar": list(self.vstar),
+            "vstar_scale": self.vstar_scale,
+            "eps_v": self.eps_v,
+            "eps_w": self.eps_w,
+            "slab": self.slab,
+            "clearance_rate": self.clearance_rate,
+            "feedforward_bound": self.feedforward_bound,
+            "speed_bound": self.speed_bound,
+            "field": self.params.field,
+            "checks": [c.as_dict() for c in self.checks],
+        }
+
+
+def certify(
+    domain: ConvexDomain, goal, params: ControllerParams = DEFAULT_PARAMS, *, speed_margin: float = SPEED_MARGIN
+) -> Certificate:
+    """Certify `domain` and `goal` for the hybrid controller with `params`; raise CertificationError if impossible."""
+    goal = tuple(float(g) for g in goal)
+    if len(goal) != 3 or not all(math.isfinite(g) for g in goal):
+        raise CertificationError("goal", f"goal must be 3 finite numbers (x, y, θ), got {goal!r}")
+    checks: list[Check] = []
+    q = params.envelope.q
+    V = np.asarray(params.velocity_norm)
+
+    goal_margin = domain.margin(goal)
+    if goal_margin <= 0.0:
+        face = int(np.argmin(domain.beta(goal)))
+        raise CertificationError(
+            "goal inside 𝒫", f"goal {goal} is not strictly inside the domain (β = {goal_margin:.3g})",
+            face=face, point=goal,
+        )
+
+    # (8): V l_i must be parallel to l_i.
+    worst8, face8 = 0.0, None
+    for i, l in enumerate(domain.normals):
+        vl = V * l
+        residual = float(np.linalg.norm(vl - (l @ vl) * l))
+        if residual > worst8:
+            worst8, face8 = residual, i
+    checks.append(Check("(8) velocity norm aligned with faces", worst8 <= 1e-12, worst8, 1e-12, face8))
+    if worst8 > 1e-12:
+        raise CertificationError(
+            "(8)", f"V = diag{tuple(V)} is not aligned with face {face8} (normal {domain.normals[face8].tolist()}): "
+            f"V l_i has a component {worst8:.3g} off l_i", face=face8,
+        )
+
+    field = make_field(params.field, goal, params.alpha, params.vstar)
+    speed, speed_point = _sup_speed(domain, field, V)
+    scale = min(1.0, speed_margin / speed)
+    vstar = tuple(v * scale for v in params.vstar)
+    field = make_field(params.field, goal, params.alpha, vstar)
+    speed *= scale
+    checks.append(Check("(3) field speed sup ‖v̂‖_V", speed <= speed_margin + 1e-12, speed, speed_margin, None,
+                        speed_point))
+
+    D = np.asarray(field.max_abs_slope())
+    u1, u1_point = _sup_feedforward(domain, field, q)
+    checks.append(Check("footnote 1: sup Υ(Dv̂ v̂) on 𝒱", u1 < 1.0, u1, 1.0, None, u1_point))
+    if u1 >= 1.0:
+        raise CertificationError(
+            "footnote 1", f"the feed-forward Dv̂ v̂ needs Υ = {u1:.3g} ≥ 1 near {u1_point}: raise α or lower V*",
+            point=u1_point,
+        )
+
+    k = params.k
+    checks.append(Check("k > 2 max|∂v̂/∂x| (𝒩_v invariant)", k > 2 * D.max(), float(2 * D.max()), k))
+    if not k > 2 * D.max():
+        raise CertificationError(
+            "N_v invariance", f"gain k = {k:g} must exceed 2·max|∂v̂_j/∂x_j| = {2 * D.max():.4g} (raise k or α)"
+        )
+
+    qmax = float(params.envelope.dual_norms().max())
+    B = float(np.max(np.linalg.norm(q * D, axis=1)))
+    BV = float(np.max(np.linalg.norm(q * (k + D), axis=1)))
+    vh_max = _sup_euclidean_speed(domain, field)
+    speed_cap = (1.0 - speed_margin) / (2.0 * math.sqrt(V.max()))
+
+    slab, slab_check = _largest_inward_slab(domain, field, goal)
+    checks.append(slab_check)
+    if slab is None:
+        raise CertificationError(
+            "(21)", f"v̂ does not point into 𝒫 on face {slab_check.face} at {slab_check.point} "
+            f"(l_iᵀv̂ = {slab_check.value:.3g}): move the goal or change α",
+            face=slab_check.face, point=slab_check.point,
+        )
+
+    eps_w = min(FEEDFORWARD_SHARE * (1.0 - u1) / B, speed_cap)
+    r_v = min((1.0 - u1) / BV, speed_cap)
+
+    def rate(ew: float) -> float:
+        return min(k, (1.0 - (u1 + ew * B)) / (qmax * (vh_max + ew)))
+
+    # ∫‖w‖ ≤ ‖w₀‖/λ_w must fit in the slab: shrink ε_w (and r_v) until it does.
+    while max(eps_w, r_v) > rate(eps_w) * slab:
+        eps_w *= 0.9
+        r_v = min(r_v, rate(eps_w) * slab)
+    lam = rate(eps_w)
+    uff = u1 + eps_w * B
+    checks.append(Check("ε_w: sup Υ(ζ Dv̂ ẋ) on 𝒩_w", uff < 1.0, uff, 1.0))
+    checks.append(Check("ε_v: sup Υ(u) on 𝒩_v", u1 + r_v * BV <= 1.0 + 1e-12, u1 + r_v * BV, 1.0))
+    checks.append(Check("(3) on 𝒩_v ∪ 𝒩_w", speed + 2 * math.sqrt(V.max()) * max(eps_w, r_v) <= 1.0 + 1e-12,
+                        speed + 2 * math.sqrt(V.max()) * max(eps_w, r_v), 1.0))
+    checks.append(Check("clearance: max(ε_w, r_v)/λ_w ≤ b", max(eps_w, r_v) / lam <= slab * (1 + 1e-9),
+                        max(eps_w, r_v) / lam, slab))
+    return Certificate(
+        domain=domain, goal=goal, params=params, vstar=vstar, vstar_scale=scale, eps_v=0.5 * r_v * r_v,
+        eps_w=eps_w, slab=slab, clearance_rate=lam, feedforward_bound=u1, speed_bound=speed, checks=tuple(checks),
+    )
+
+
+# --- suprema and infima -------------------------------------------------------------------------------------------
+def _edge_points(domain: ConvexDomain, samples: int = EDGE_SAMPLES):
+    """Dense points on every polygon edge, with the sample spacing of each edge."""
+    poly = np.asarray(domain.polygon)
+    t = np.linspace(0.0, 1.0, samples)[:, None]
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        yield i, a + t * (b - a), float(np.linalg.norm(b - a)) / (samples - 1)
+
+
+def _theta_extremes(domain: ConvexDomain, goal) -> float:
+    """The θ in [θ_min, θ_max] farthest from the goal's θ."""
+    lo, hi = domain.theta
+    return lo if goal[2] - lo >= hi - goal[2] else hi
+
+
+def _sup_speed(domain: ConvexDomain, field, V: np.ndarray) -> tuple[float, tuple[float, ...]]:
+    """Upper bound of ‖v̂‖_V over 𝒫 (at the boundary, the farthest θ), with the sampled argmax."""
+    theta = _theta_extremes(domain, field.goal)
+    lipschitz = math.sqrt(V.max()) * float(field.max_abs_slope()[:2].max())
+    best, best_point = 0.0, None
+    for _, pts, h in _edge_points(domain):
+        X = np.column_stack([pts, np.full(len(pts), theta)])
+        s = np.sqrt(np.sum(V * field.velocity(X) ** 2, axis=1))
+        i = int(np.argmax(s))
+        bound = float(s[i]) + lipschitz * h / 2
+        if bound > best:
+            best, best_point = bound, tuple(float(c) for c in X[i])
+    return best, best_point
+
+
+def _sup_euclidean_speed(domain: ConvexDomain, field) -> float:
+    theta = _theta_extremes(domain, field.goal)
+    lipschitz = float(field.max_abs_slope().max())
+    best = 0.0
+    for _, pts, h in _edge_points(domain, 1001):
+        X = np.column_stack([pts, np.full(len(pts), theta)])
+        best = max(best, float(np.linalg.norm(field.velocity(X), axis=1).max()) + lipschitz * h)
+    return best
+
+
+def _sup_feedforward(domain: ConvexDomain, field, q: np.ndarray) -> tuple[float, tuple[float, ...]]:
+    """sup over the bounding box of 𝒫 of Υ(Dv̂ v̂), exact: per face, per axis, the 1-D maxima of q_ij v̂_j ∂v̂_j."""
+    poly = np.asarray(domain.polygon)
+    lo = np.array([poly[:, 0].min(), poly[:, 1].min(), domain.theta[0]]) - np.asarray(field.goal)
+    hi = np.array([poly[:, 0].max(), poly[:, 1].max(), domain.theta[1]]) - np.asarray(field.goal)
+    candidates = []
+    for j in range(3):
+        es = [lo[j], hi[j]] + [e for e in field.feedforward_critical_errors(j) if lo[j] <= e <= hi[j]]
+        es = np.array(es)
+        X = np.zeros((len(es), 3))
+        X[:, j] = es
+        X += np.asarray(field.goal)
+        ff = field.velocity(X)[:, j] * field.slope(X)[:, j]
+        candidates.append((es, ff))
+    best, arg = -math.inf, None
+    for qi in q:
+        total, point = 0.0, []
+        for j, (es, ff) in enumerate(candidates):
+            vals = qi[j] * ff
+            m = int(np.argmax(vals))
+            total += float(vals[m])
+            point.append(float(es[m] + field.goal[j]))
+        if total > best:
+            best, arg = total, tuple(point)
+    return max(best, 0.0), arg
+
+
+def _inward_infimum(domain: ConvexDomain, field, slab: float) -> tuple[float, int, tuple[float, ...]]:
+    """Lower bound of l_iᵀv̂ over the slabs {0 ≤ β_i ≤ slab} ∩ 𝒫 of every translation face (θ faces exact)."""
+    goal = np.asarray(field.goal)
+    lipschitz = float(field.max_abs_slope()[:2].max())
+    worst, worst_face, worst_point = math.inf, -1, ()
+    offsets = np.linspace(0.0, slab, SLAB_SAMPLES)
+    for i, pts, h in _edge_points(domain, 2001):
+        n = domain.normals[i][:2]
+        for s in offsets:
+            P = pts + s * n
+            X = np.column_stack([P, np.full(len(P), goal[2])])
+            inside = np.all(domain.beta(X) >= -1e-12, axis=1)
+            X = X[inside]
+            if not len(X):
+                continue
+            vals = field.velocity(X)[:, :2] @ n
+            m = int(np.argmin(vals))
+            step = math.hypot(h, slab / max(SLAB_SAMPLES - 1, 1))
+            bound = float(vals[m]) - lipschitz * step / 2
+            if bound < worst:
+                worst, worst_face, worst_point = bound, i, tuple(float(c) for c in X[m])
+    nface = len(domain.polygon)
+    lo, hi = domain.theta
+    for face, theta_edge in ((nface, lo), (nface + 1, hi)):
+        inner = theta_edge + slab if face == nface else theta_edge - slab
+        vals = [domain.normals[face][2] * field.axis_velocity(2, th - goal[2]) for th in (theta_edge, inner)]
+        if min(vals) < worst:
+            worst, worst_face = min(vals), face
+            worst_point = (float(goal[0]), float(goal[1]), float(theta_edge if vals[0] <= vals[1] else inner))
+    return worst, worst_face, worst_point
+
+
+def _largest_inward_slab(domain: ConvexDomain, field, goal) -> tuple[float | None, Check]:
+    """The widest slab b (tried from a size-relative start, halving) on which (21) holds."""
+    size = min(domain.inradius_xy(), (domain.theta[1] - domain.theta[0]) / 2)
+    b = 0.1 * min(size, domain.margin(goal))
+    first = None
+    for _ in range(12):
+        value, face, point = _inward_infimum(domain, field, b)
+        check = Check("(21) v̂ points inward on every face and its slab", value > 0.0, value, 0.0, face, point)
+        first = first or check
+        if value > 0.0:
+            return b, check
+        b *= 0.5
+    value, face, point = _inward_infimum(domain, field, 0.0)
+    return None, Check("(21) v̂ points inward on every face", value > 0.0, value, 0.0, face, point)

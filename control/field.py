@@ -1,0 +1,99 @@
+"""Velocity fields v̂ = −V* Dγᵀ (eq. 10) from separable distance functions γ (eq. 9).
+
+A field here is separable per axis: v̂_j depends only on e_j = x_j − x*_j, so Dv̂ is diagonal. Each field gives its
+per-axis speed profile `axis_velocity(j, e)` = v̂_j and slope `axis_slope(j, e)` = ∂v̂_j/∂x_j (both plain floats, the
+controller's hot path), numpy versions for certification and plots, and the critical points of the
+feed-forward product v̂_j ∂v̂_j/∂x_j (where it peaks), so certificates take exact one-dimensional maxima.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: s = 1 + t peaks t(t+2)/(1+t)^5 at s² = 5/3: the |e|/α where |v̂_j ∂v̂_j/∂x_j| of eq. (9) is largest.
+PAPER_FF_PEAK = math.sqrt(5.0 / 3.0) - 1.0
+
+
+@dataclass(frozen=True)
+class PaperField:
+    """γ(x) = Σ_j e_j² / (|e_j| + α_j) (eq. 9) and v̂ = −V* Dγᵀ (eq. 10) with diagonal V*.
+
+    Per axis: ∂γ/∂e = e(|e| + 2α)/(|e| + α)² (bounded by 1), ∂²γ/∂e² = 2α²/(|e| + α)³ > 0.
+    """
+
+    goal: tuple[float, float, float]
+    alpha: tuple[float, float, float]
+    vstar: tuple[float, float, float]
+
+    name = "paper"
+
+    # --- distance function (eq. 9) -------------------------------------------------------------------------
+    def gamma(self, x) -> float:
+        e = np.asarray(x, dtype=float) - np.asarray(self.goal)
+        a = np.asarray(self.alpha)
+        return float(np.sum(e * e / (np.abs(e) + a)))
+
+    def gamma_gradient(self, x) -> np.ndarray:
+        e = np.asarray(x, dtype=float) - np.asarray(self.goal)
+        a = np.asarray(self.alpha)
+        return e * (np.abs(e) + 2 * a) / (np.abs(e) + a) ** 2
+
+    def gamma_hessian(self, x) -> np.ndarray:
+        e = np.asarray(x, dtype=float) - np.asarray(self.goal)
+        a = np.asarray(self.alpha)
+        return np.diag(2 * a * a / (np.abs(e) + a) ** 3)
+
+    # --- hot path: plain floats ------------------------------------------------------------------------------
+    def axis_velocity(self, j: int, e: float) -> float:
+        a = self.alpha[j]
+        m = abs(e) + a
+        return -self.vstar[j] * e * (m + a) / (m * m)
+
+    def axis_slope(self, j: int, e: float) -> float:
+        a = self.alpha[j]
+        m = abs(e) + a
+        return -self.vstar[j] * 2.0 * a * a / (m * m * m)
+
+    # --- numpy versions ------------------------------------------------------------------------------------
+    def velocity(self, x) -> np.ndarray:
+        """v̂(x) of eq. (10); x may be (3,) or (n, 3)."""
+        e = np.asarray(x, dtype=float) - np.asarray(self.goal)
+        a = np.asarray(self.alpha)
+        m = np.abs(e) + a
+        return -np.asarray(self.vstar) * e * (m + a) / (m * m)
+
+    def slope(self, x) -> np.ndarray:
+        """Diagonal of Dv̂(x); x may be (3,) or (n, 3)."""
+        e = np.asarray(x, dtype=float) - np.asarray(self.goal)
+        a = np.asarray(self.alpha)
+        m = np.abs(e) + a
+        return -np.asarray(self.vstar) * 2.0 * a * a / (m * m * m)
+
+    def jacobian(self, x) -> np.ndarray:
+        """Dv̂(x) = −V* D²γ(x)."""
+        return np.diag(self.slope(x))
+
+    def max_abs_slope(self) -> np.ndarray:
+        """sup_x |∂v̂_j/∂x_j| per axis (at e_j = 0): 2 V*_j / α_j. Also the Lipschitz constant of v̂_j."""
+        return 2.0 * np.asarray(self.vstar) / np.asarray(self.alpha)
+
+    def feedforward_critical_errors(self, j: int) -> tuple[float, ...]:
+        """Errors e_j where v̂_j ∂v̂_j/∂x_j has its extrema (it is odd, monotone between them)."""
+        peak = PAPER_FF_PEAK * self.alpha[j]
+        return (-peak, 0.0, peak)
+
+    def scaled(self, factor: float) -> PaperField:
+        """The same field with V* multiplied by `factor`."""
+        return PaperField(self.goal, self.alpha, tuple(v * factor for v in self.vstar))
+
+
+def make_field(kind: str, goal, alpha, vstar):
+    """The field family named in a scenario's `[controller] field`."""
+    if kind == "paper":
+        return PaperField(tuple(map(float, goal)), tuple(map(float, alpha)), tuple(map(float, vstar)))
+    from minifab.control.errors import ControlError
+
+    raise ControlError(f"unknown velocity field family {kind!r} (known: 'paper')")

@@ -1,0 +1,257 @@
+"""The hybrid controller of §3: join Φ_J (22)–(31) then velocity Φ_V (11), sequenced monotonically.
+
+Modes: ``j`` (join), ``vw`` (Φ_V with the state in 𝒩_w but not 𝒩_v), ``v`` (Φ_V in 𝒩_v); ``s`` is the stop
+controller's code (`minifab.control.stop`). Activation follows the state's membership in each controller's domain;
+a controller, once active, is never left for a lower one (no backwards transitions).
+
+Interpretations (docs/control.md): ζ = v̂ᵀẋ/v̂ᵀv̂ and w = ẋ − ζv̂ with ζ := 0, w := ẋ where v̂ᵀv̂ ≤ `ZERO_FIELD`
+(at the goal); the feed-forward of (11) uses ζ clipped to [0, 1] (on 𝒩_w and 𝒱 this is ζ itself); Φ_V's domain
+adds the clearance condition min_i β_i(x) ≥ ‖w‖/λ_w certified in `minifab.control.certify`; σ is the largest value
+in (0, 1] with Υ(u) ≤ 1, solved exactly from the 12 linear faces. A final saturation u ← u/Υ(u) guards (2) and is
+counted, never expected.
+
+The hot path uses plain floats on 3-tuples: a control step costs a few microseconds in CPython.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from minifab.control.certify import Certificate
+from minifab.control.errors import StartError
+
+#: v̂ᵀv̂ at or below which the field counts as zero (the goal) in ζ and w.
+ZERO_FIELD = 1e-24
+
+MODE_RANK = {"s": 0, "j": 1, "vw": 2, "v": 2}
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One control step: acceleration command, mode code, and the scalings used."""
+
+    u: tuple[float, float, float]
+    mode: str
+    upsilon: float
+    sigma: float = 1.0  # σ of (11), Φ_V only
+    sigma_a: float = 0.0  # (25): Σδ_i
+    sigma_b: float = 0.0  # (27)
+    sigma_s: float = 0.0  # (31)
+    zeta: float = 0.0
+    saturated: bool = False
+
+
+class HybridController:
+    """Φ_J → Φ_V for one certified area and goal. Not thread-safe; one instance per courier and area."""
+
+    def __init__(self, certificate: Certificate) -> None:
+        self.certificate = certificate
+        c = certificate
+        p = c.params
+        field = c.field
+        self.field = field
+        self.goal = c.goal
+        self._vel = field.axis_velocity
+        self._slope = field.axis_slope
+        self.k = p.k
+        self.eps_v = c.eps_v
+        self.eps_w = c.eps_w
+        self.eps_s = p.eps_s
+        self.clearance_rate = c.clearance_rate
+        self.V = p.velocity_norm
+        self.faces = [tuple(map(float, q)) for q in p.envelope.q]
+        self.normals = [tuple(map(float, n)) for n in c.domain.normals]
+        self.offsets = [float(o) for o in c.domain.offsets]
+        upsilon = self.upsilon
+        # u_{l,i} = l_i/Υ(l_i): the largest acceleration along face i's normal; a_i = 1/Υ(l_i) its size (25).
+        self.normal_accel = [1.0 / upsilon(n) for n in self.normals]
+        self.mode: str | None = None
+        self.saturations = 0
+
+    # --- envelope and norms ---------------------------------------------------------------------------------
+    def upsilon(self, u) -> float:
+        """Υ(u) of eq. (4)."""
+        u0, u1, u2 = u
+        return max(a * u0 + b * u1 + c * u2 for a, b, c in self.faces)
+
+    def velocity_norm(self, v) -> float:
+        V = self.V
+        return math.sqrt(V[0] * v[0] * v[0] + V[1] * v[1] * v[1] + V[2] * v[2] * v[2])
+
+    def betas(self, x) -> list[float]:
+        x0, x1, x2 = x
+        return [a * x0 + b * x1 + c * x2 - o for (a, b, c), o in zip(self.normals, self.offsets, strict=True)]
+
+    # --- field decomposition --------------------------------------------------------------------------------
+    def _field(self, x):
+        g = self.goal
+        vel, slope = self._vel, self._slope
+        e0, e1, e2 = x[0] - g[0], x[1] - g[1], x[2] - g[2]
+        return (vel(0, e0), vel(1, e1), vel(2, e2)), (slope(0, e0), slope(1, e1), slope(2, e2))
+
+    @staticmethod
+    def _decompose(vh, v):
+        """ζ and w of (13): ẋ = ζ v̂ + w; at v̂ = 0, ζ := 0 and w := ẋ."""
+        nn = vh[0] * vh[0] + vh[1] * vh[1] + vh[2] * vh[2]
+        if nn <= ZERO_FIELD:
+            return 0.0, (v[0], v[1], v[2]), nn
+        zeta = (vh[0] * v[0] + vh[1] * v[1] + vh[2] * v[2]) / nn
+        return zeta, (v[0] - zeta * vh[0], v[1] - zeta * vh[1], v[2] - zeta * vh[2]), nn
+
+    # --- domains --------------------------------------------------------------------------------------------
+    def delta_sum(self, x, v, betas=None) -> float:
+        """Σ_i δ_i of (25): stopping distance over distance, summed over the faces approached."""
+        betas = betas if betas is not None else self.betas(x)
+        total = 0.0
+        for (a, b, c), beta, acc in zip(self.normals, betas, self.normal_accel, strict=True):
+            s = -(a * v[0] + b * v[1] + c * v[2])
+            if s > 0.0:
+                if beta <= 0.0:
+                    return math.inf
+                total += s * s / (2.0 * acc) / beta
+        return total
+
+    def in_velocity_neighbourhood(self, x, v) -> bool:
+        """(x, ẋ) ∈ 𝒩_v (12)."""
+        vh, _ = self._field(x)
+        d0, d1, d2 = v[0] - vh[0], v[1] - vh[1], v[2] - vh[2]
+        return 0.5 * (d0 * d0 + d1 * d1 + d2 * d2) < self.eps_v
+
+    def velocity_domain_code(self, x, v, betas=None) -> str | None:
+        """'v' in 𝒩_v, 'vw' in 𝒩_w only, None outside Φ_V's domain (incl. (3), (5) and the clearance rule)."""
+        betas = betas if betas is not None else self.betas(x)
+        margin = min(betas)
+        if margin < 0.0 or self.velocity_norm(v) > 1.0:
+            return None
+        vh, _ = self._field(x)
+        zeta, w, _ = self._decompose(vh, v)
+        wn = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if margin < wn / self.clearance_rate:
+            return None
+        d0, d1, d2 = v[0] - vh[0], v[1] - vh[1], v[2] - vh[2]
+        if 0.5 * (d0 * d0 + d1 * d1 + d2 * d2) < self.eps_v:
+            return "v"
+        if 0.0 <= zeta <= 1.0 and wn < self.eps_w:
+            return "vw"
+        return None
+
+    def in_join_domain(self, x, v, betas=None) -> bool:
+        """Φ_J's domain: (3), (5) and Σδ_i < 1."""
+        betas = betas if betas is not None else self.betas(x)
+        if min(betas) < 0.0 or self.velocity_norm(v) > 1.0:
+            return False
+        return self.delta_sum(x, v, betas) < 1.0
+
+    def classify(self, x, v) -> str | None:
+        """The highest controller whose domain holds the state: 'v', 'vw', 'j' or None."""
+        betas = self.betas(x)
+        code = self.velocity_domain_code(x, v, betas)
+        if code is not None:
+            return code
+        return "j" if self.in_join_domain(x, v, betas) else None
+
+    def in_domain(self, x, v) -> bool:
+        """Whether this controller may take over at state (x, ẋ) (used for chaining)."""
+        return self.classify(x, v) is not None
+
+    def reset(self) -> None:
+        self.mode = None
+
+    # --- control --------------------------------------------------------------------------------------------
+    def step(self, x, v) -> ControlOutput:
+        """One control step at state (x, ẋ): the sequenced hybrid law."""
+        mode = self.mode
+        if mode is None or mode == "j":
+            betas = self.betas(x)
+            code = self.velocity_domain_code(x, v, betas)
+            if code is None:
+                if mode is None and not self.in_join_domain(x, v, betas):
+                    raise StartError(
+                        f"start x={tuple(x)}, v={tuple(v)} is outside every controller's domain "
+                        f"(Σδ={self.delta_sum(x, v, betas):.3g}, ‖ẋ‖_V={self.velocity_norm(v):.3g}, "
+                        f"min β={min(betas):.3g})"
+                    )
+                self.mode = "j"
+                return self._join(x, v, betas)
+            mode = code
+        out = self._velocity(x, v)
+        self.mode = out.mode
+        return out
+
+    def _finish(self, u, mode, **scalings) -> ControlOutput:
+        ups = self.upsilon(u)
+        saturated = False
+        if ups > 1.0 + 1e-12:
+            u = (u[0] / ups, u[1] / ups, u[2] / ups)
+            ups, saturated = 1.0, True
+            self.saturations += 1
+        return ControlOutput(u, mode, ups, saturated=saturated, **scalings)
+
+    def _velocity(self, x, v) -> ControlOutput:
+        """Φ_V, eq. (11): u = −kσ(ẋ − v̂) + ζ Dv̂ ẋ, σ = the largest value in (0, 1] with Υ(u) ≤ 1."""
+        vh, dv = self._field(x)
+        zeta, _, _ = self._decompose(vh, v)
+        d = (v[0] - vh[0], v[1] - vh[1], v[2] - vh[2])
+        in_nv = 0.5 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < self.eps_v
+        zc = 0.0 if zeta < 0.0 else (1.0 if zeta > 1.0 else zeta)
+        f = (zc * dv[0] * v[0], zc * dv[1] * v[1], zc * dv[2] * v[2])
+        k = self.k
+        sigma = 1.0
+        for a, b, c in self.faces:
+            qd = a * d[0] + b * d[1] + c * d[2]
+            if qd < 0.0:  # this face's value grows with σ: q·f − σ k q·d ≤ 1
+                limit = (1.0 - (a * f[0] + b * f[1] + c * f[2])) / (-k * qd)
+                if limit < sigma:
+                    sigma = limit
+        if sigma < 0.0:
+            sigma = 0.0
+        ks = k * sigma
+        u = (f[0] - ks * d[0], f[1] - ks * d[1], f[2] - ks * d[2])
+        return self._finish(u, "v" if in_nv else "vw", sigma=sigma, zeta=zeta)
+
+    def _join(self, x, v, betas) -> ControlOutput:
+        """Φ_J, eq. (22): u = σ_a u_a + σ_b u_b + σ_s u_s with avoidance > braking > steering."""
+        # Avoidance (25): Σ δ_i u_{l,i}, with Υ ≤ Σ δ_i = σ_a by sublinearity.
+        ua = [0.0, 0.0, 0.0]
+        sigma_a = 0.0
+        for (a, b, c), beta, acc in zip(self.normals, betas, self.normal_accel, strict=True):
+            s = -(a * v[0] + b * v[1] + c * v[2])
+            if s > 0.0:
+                delta = s * s / (2.0 * acc) / beta if beta > 0.0 else math.inf
+                sigma_a += delta
+                ua[0] += delta * a * acc
+                ua[1] += delta * b * acc
+                ua[2] += delta * c * acc
+        if sigma_a >= 1.0:  # outside the join domain: all capacity to avoidance (never expected inside 𝒮_J)
+            if math.isinf(sigma_a):
+                return self._finish((0.0, 0.0, 0.0), "j", sigma_a=sigma_a)
+            u = (ua[0] / sigma_a, ua[1] / sigma_a, ua[2] / sigma_a)
+            return self._finish(u, "j", sigma_a=sigma_a)
+        vh, _ = self._field(x)
+        zeta, w, nn = self._decompose(vh, v)
+        u = ua
+        sigma_b = sigma_s = 0.0
+        if not 0.0 <= zeta <= 1.0:
+            # Braking (26)–(27): −ẋ/Υ(ẋ) with all remaining capacity.
+            ups_v = self.upsilon(v)
+            if ups_v > 0.0:
+                sigma_b = 1.0 - sigma_a
+                g = sigma_b / ups_v
+                u = [u[0] - g * v[0], u[1] - g * v[1], u[2] - g * v[2]]
+        else:
+            # Steering (28)–(31): reduce the velocity normal to v̂ (Euclidean, or in the V metric).
+            us = (-w[0], -w[1], -w[2])
+            V = self.V
+            if V[0] * v[0] * us[0] + V[1] * v[1] * us[1] + V[2] * v[2] * us[2] >= 0.0 and nn > ZERO_FIELD:
+                vv = V[0] * vh[0] * vh[0] + V[1] * vh[1] * vh[1] + V[2] * vh[2] * vh[2]
+                r = (V[0] * vh[0] * v[0] + V[1] * vh[1] * v[1] + V[2] * vh[2] * v[2]) / vv
+                us = (r * vh[0] - v[0], r * vh[1] - v[1], r * vh[2] - v[2])
+            ups_s = self.upsilon(us)
+            rest = 1.0 - sigma_a
+            if ups_s > self.eps_s:
+                sigma_s = rest / ups_s
+            else:
+                sigma_s = ups_s / (self.eps_s * self.eps_s) * rest
+            u = [u[0] + sigma_s * us[0], u[1] + sigma_s * us[1], u[2] + sigma_s * us[2]]
+        return self._finish((u[0], u[1], u[2]), "j", sigma_a=sigma_a, sigma_b=sigma_b, sigma_s=sigma_s, zeta=zeta)

@@ -1,0 +1,107 @@
+"""Exact zero-order-hold simulation of ẍ = u (eq. 1) under a controller, with a trace and settling detection."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Settling tolerances: position error per translation axis (m), θ error (rad), speed ‖ẋ‖ (Euclidean).
+SETTLE_POSITION = 1e-5
+SETTLE_ANGLE = 1e-4
+SETTLE_SPEED = 1e-3
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Per-step record of a run: state before each step, the command applied over it, its mode and scalings."""
+
+    t: np.ndarray  # (n,)
+    x: np.ndarray  # (n, 3)
+    v: np.ndarray  # (n, 3)
+    u: np.ndarray  # (n, 3)
+    modes: tuple[str, ...]  # (n,)
+    sigmas: np.ndarray  # (n, 4): σ, σ_a, σ_b, σ_s
+    upsilon: np.ndarray  # (n,)
+    final_x: np.ndarray
+    final_v: np.ndarray
+    dt: float
+
+    def switches(self) -> list[tuple[float, str]]:
+        """[(t, code)] at every change of mode code (the first entry is the activation)."""
+        out: list[tuple[float, str]] = []
+        last = None
+        for t, m in zip(self.t, self.modes, strict=True):
+            if m != last:
+                out.append((float(t), m))
+                last = m
+        return out
+
+    def merged_modes(self) -> list[str]:
+        return [m for _, m in self.switches()]
+
+    def settled_at(self, goal) -> float | None:
+        """First time with |e_x|, |e_y| ≤ 1e-5 m, |e_θ| ≤ 1e-4 rad and ‖ẋ‖ ≤ 1e-3, or None."""
+        xs = np.vstack([self.x, self.final_x])
+        vs = np.vstack([self.v, self.final_v])
+        ts = np.append(self.t, self.t[-1] + self.dt if len(self.t) else 0.0)
+        e = np.abs(xs - np.asarray(goal))
+        ok = (e[:, 0] <= SETTLE_POSITION) & (e[:, 1] <= SETTLE_POSITION) & (e[:, 2] <= SETTLE_ANGLE)
+        ok &= np.linalg.norm(vs, axis=1) <= SETTLE_SPEED
+        idx = np.flatnonzero(ok)
+        return float(ts[idx[0]]) if len(idx) else None
+
+    def velocity_norms(self, V) -> np.ndarray:
+        vs = np.vstack([self.v, self.final_v])
+        return np.sqrt(np.sum(np.asarray(V) * vs * vs, axis=1))
+
+    def boundary_margins(self, domain) -> np.ndarray:
+        """min_i β_i(x(t)) at every recorded state, including the final one."""
+        return np.min(domain.beta(np.vstack([self.x, self.final_x])), axis=1)
+
+
+def zoh_step(x: np.ndarray, v: np.ndarray, u, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact integration of ẍ = u over dt with u held constant."""
+    return x + v * dt + 0.5 * dt * dt * np.asarray(u), v + dt * np.asarray(u)
+
+
+def simulate(
+    controller,
+    x0,
+    v0,
+    duration: float,
+    dt: float,
+    *,
+    stop: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+) -> Trace:
+    """Run `controller.step(x, v)` every `dt` for `duration` seconds (or until `stop(x, v)`), ZOH-exact.
+
+    Plain-float state keeps the loop cheap; the trace is converted to arrays at the end.
+    """
+    if not dt > 0 or not duration > 0:
+        raise ValueError(f"duration and control period must be positive (got {duration}, {dt})")
+    steps = round(duration / dt)
+    x = [float(c) for c in x0]
+    v = [float(c) for c in v0]
+    half = 0.5 * dt * dt
+    ts, xs, vs, us, modes, sig, ups = [], [], [], [], [], [], []
+    for i in range(steps):
+        out = controller.step(x, v)
+        u = out.u
+        ts.append(i * dt)
+        xs.append(tuple(x))
+        vs.append(tuple(v))
+        us.append(u)
+        modes.append(out.mode)
+        sig.append((out.sigma, out.sigma_a, out.sigma_b, out.sigma_s))
+        ups.append(out.upsilon)
+        x = [x[0] + v[0] * dt + half * u[0], x[1] + v[1] * dt + half * u[1], x[2] + v[2] * dt + half * u[2]]
+        v = [v[0] + dt * u[0], v[1] + dt * u[1], v[2] + dt * u[2]]
+        if stop is not None and stop(x, v):
+            break
+    return Trace(
+        t=np.asarray(ts), x=np.asarray(xs).reshape(-1, 3), v=np.asarray(vs).reshape(-1, 3),
+        u=np.asarray(us).reshape(-1, 3), modes=tuple(modes), sigmas=np.asarray(sig).reshape(-1, 4),
+        upsilon=np.asarray(ups), final_x=np.asarray(x), final_v=np.asarray(v), dt=dt,
+    )
