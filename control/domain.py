@@ -107,7 +107,7 @@ def _checked_convex_ccw(points: Sequence[Sequence[float]]) -> list[tuple[float, 
     n = len(pts)
     for i in range(n):
         a, b, c = np.array(pts[i - 1]), np.array(pts[i]), np.array(pts[(i + 1) % n])
-        cross = float(np.cross(b - a, c - b))
+        cross = float((b - a)[0] * (c - b)[1] - (b - a)[1] * (c - b)[0])
         if abs(cross) <= COLLINEAR_TOLERANCE * np.linalg.norm(b - a) * np.linalg.norm(c - b):
             raise DomainError(
                 f"polygon vertex {i} at ({b[0]:g}, {b[1]:g}) is collinear with its neighbours: faces must have "

@@ -1,0 +1,100 @@
+"""Scenario files for `minifab sim`: one courier in one convex region (TOML; see docs/scenario-format.md)."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from minifab.agents.errors import InputError
+from minifab.agents.tables import COURIER_CONTROL_KEYS, check_keys, number, parse_params, vector
+from minifab.control.domain import ConvexDomain
+from minifab.control.errors import DomainError
+from minifab.control.params import ControllerParams
+
+TOP_KEYS = {"courier", "controller", "region", "start", "run", "plant"}
+REGION_KEYS = {"polygon", "theta", "goal"}
+START_KEYS = {"x", "v"}
+RUN_KEYS = {"duration", "control_period"}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: str
+    params: ControllerParams
+    domain: ConvexDomain
+    goal: tuple[float, float, float]
+    x0: tuple[float, float, float]
+    v0: tuple[float, float, float]
+    duration: float
+    control_period: float
+    plant: dict | None = None  # the raw `[plant]` table, parsed by the plant model when present
+
+
+def read_toml(path: str | Path) -> dict:
+    """Read a TOML file; syntax errors name the file and the line."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise InputError(f"{path}: cannot read: {error.strerror or error}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise InputError(f"{path}: TOML syntax error: {error}") from None
+
+
+def _table(doc: dict, key: str, file: str, *, required: bool) -> dict:
+    if key not in doc:
+        if required:
+            raise InputError(f"{file}: missing table [{key}]")
+        return {}
+    if not isinstance(doc[key], dict):
+        raise InputError(f"{file}: [{key}] must be a table")
+    return doc[key]
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Parse and validate a scenario file; every error names the file, the key and the rule broken."""
+    file = str(path)
+    doc = read_toml(path)
+    check_keys(doc, TOP_KEYS, f"{file} (top level)")
+    courier = _table(doc, "courier", file, required=False)
+    check_keys(courier, COURIER_CONTROL_KEYS, f"{file} [courier]")
+    params = parse_params(courier, _table(doc, "controller", file, required=False), file)
+
+    region = _table(doc, "region", file, required=True)
+    check_keys(region, REGION_KEYS, f"{file} [region]")
+    for key in ("polygon", "theta", "goal"):
+        if key not in region:
+            raise InputError(f"{file} [region]: missing key {key!r}")
+    polygon = region["polygon"]
+    if not isinstance(polygon, list):
+        raise InputError(f"{file} [region].polygon: must be a list of [x, y] vertices")
+    points = [vector(p, f"{file} [region].polygon[{i}]", 2) for i, p in enumerate(polygon)]
+    theta = vector(region["theta"], f"{file} [region].theta", 2)
+    try:
+        domain = ConvexDomain.from_polygon(points, theta)
+    except DomainError as error:
+        raise InputError(f"{file} [region]: {error}") from None
+    goal = vector(region["goal"], f"{file} [region].goal", 3)
+
+    start = _table(doc, "start", file, required=True)
+    check_keys(start, START_KEYS, f"{file} [start]")
+    if "x" not in start:
+        raise InputError(f"{file} [start]: missing key 'x'")
+    x0 = vector(start["x"], f"{file} [start].x", 3)
+    v0 = vector(start.get("v", [0.0, 0.0, 0.0]), f"{file} [start].v", 3)
+    if not domain.contains(x0):
+        raise InputError(f"{file} [start].x: {x0} lies outside the region (min β = {domain.margin(x0):.3g})")
+
+    run = _table(doc, "run", file, required=False)
+    check_keys(run, RUN_KEYS, f"{file} [run]")
+    duration = number(run.get("duration", 1.5), f"{file} [run].duration", positive=True)
+    dt = number(run.get("control_period", 1e-4), f"{file} [run].control_period", positive=True)
+    if dt > duration:
+        raise InputError(f"{file} [run].control_period: {dt} exceeds the duration {duration}")
+    if duration / dt > 5e7:
+        raise InputError(f"{file} [run]: duration/control_period = {duration / dt:.3g} steps exceeds 5e7")
+    plant = _table(doc, "plant", file, required=False) or None
+    return Scenario(file, params, domain, goal, x0, v0, duration, dt, plant)
