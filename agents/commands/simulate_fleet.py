@@ -1,0 +1,66 @@
+"""`minifab simulate-fleet LAYOUT --couriers N --sim-seconds S --seed K [--record FILE.jsonl] [--json SUMMARY.json]`:
+the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of `minifab run`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from minifab.agents import recording as rec
+from minifab.agents.errors import InputError
+from minifab.agents.fleet_sim import FleetConfig, FleetSim
+from minifab.agents.layout import bundled_layout, load_layout
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("simulate-fleet", help="deterministic virtual-time simulation of a courier fleet")
+    parser.add_argument("layout", help="layout TOML file (or the name of a bundled layout, e.g. grid)")
+    parser.add_argument("--couriers", type=int, required=True, metavar="N")
+    parser.add_argument("--sim-seconds", type=float, required=True, metavar="S", help="simulated duration (s)")
+    parser.add_argument("--seed", type=int, default=0, metavar="K", help="seed of missions, starts and network")
+    parser.add_argument("--record", metavar="FILE.jsonl", help="write the run's recording (JSON Lines)")
+    parser.add_argument("--json", metavar="SUMMARY.json", help="write the summary as JSON")
+    parser.add_argument("--audit", choices=("auto", "records", "fast"), default="auto",
+                        help="feed every 10 ms state to the monitor's Auditor (records) or check vectorised (fast)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.set_defaults(func=run)
+
+
+def resolve_layout(name: str) -> Path:
+    path = Path(name)
+    if path.exists() or path.suffix == ".toml":
+        return path
+    bundled = bundled_layout(name)
+    if not bundled.exists():
+        raise InputError(f"{name}: no such layout file (and no bundled layout of that name)")
+    return bundled
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.couriers < 1 or not args.sim_seconds > 0:
+        raise InputError("simulate-fleet: --couriers must be ≥ 1 and --sim-seconds > 0")
+    layout = load_layout(resolve_layout(args.layout))
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
+                         progress=progress)
+    handle = None
+    sink = None
+    if args.record:
+        record_path = Path(args.record)
+        record_path.parent.mkdir(parents=True, exist_ok=True)
+        handle = record_path.open("wb")
+        sink = lambda record: handle.write(rec.encode(record))  # noqa: E731
+    try:
+        summary = FleetSim(layout, config, sink=sink).run()
+    finally:
+        if handle is not None:
+            handle.close()
+    text = json.dumps(summary, indent=2)
+    if args.json:
+        Path(args.json).write_text(text + "\n", encoding="utf-8")
+    keys = ("missions_completed", "collisions", "area_violations", "reservation_overlaps", "deadlocks_detected",
+            "deadlocks_resolved", "longest_wait_s", "throughput_per_min", "wall_seconds")
+    print(" ".join(f"{k}={summary[k]}" for k in keys), f"cache_hit_rate={summary['cache']['hit_rate']}")
+    return 0

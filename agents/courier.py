@@ -1,0 +1,496 @@
+"""`CourierBrain`: a courier's decision logic, sans-I/O (docs/fleet-sim.md, issue 6 "The courier agent").
+
+Inputs are the time, the sensed state and the reservation protocol's outputs; outputs (`BrainOutput`) are the
+control command of the step, protocol actions and recording records. The same object runs in the real-time agent
+(call `step` every control period) and in the virtual-time fleet simulation (which calls the event methods
+`hand_over`, `settle`, `wake` at the instants `step` would have taken them, from cached trajectories).
+
+Rules (issue 6):
+
+* A courier holds its start area before it moves (`start` requests it unless the node already holds it).
+* Missions: go to a station, dwell, go on (`missions.next(courier, here)` gives the next station).
+* Reserve ahead: on entering leg i (area A_i), request A_{i+1}. Leg i's controller drives to its goal, the
+  transition goal A_i → A_{i+1}, which lies in A_{i+1}'s domain; without the grant the courier stops there (the
+  controller brakes to its goal: stopping is the controller's own behaviour) and waits inside A_i, which it holds.
+* Hand over (sequential composition, Burridge–Rizzi–Koditschek) only when A_{i+1} is held **and** the state lies in
+  A_{i+1}'s controller domain (`HybridController.in_domain`: Φ_J's (3), (5), Σδ_i < 1 or Φ_V's); then release A_i at
+  once: the new controller's invariance keeps the footprint inside A_{i+1}.
+* Deadlocks: the yielder named by the protocol withdraws its request and, once at rest, re-routes avoiding the areas
+  others hold or wait for, else retreats into a free neighbouring area, else backs off for a seeded random time and
+  asks again. A retreat ends at rest; the mission is planned again from there.
+* Restart: `start(t, x, v, held)` with the node's persisted holdings finds the held area whose domain holds x, releases
+  the other held areas (the footprint is inside that one) and carries on with the mission it is given.
+* The control step never waits: `step` only reads the brain's state and returns actions for the runtime to send.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import zlib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from minifab.agents import recording as rec
+from minifab.agents.courier_routing import Leg, Plan, RoutePlanner
+from minifab.agents.errors import InputError
+from minifab.agents.layout import Layout
+from minifab.control.chain import settled
+from minifab.control.hybrid import HybridController
+from minifab.protocol.conflicts import ConflictRelation
+from minifab.protocol.node import Deadlock, Granted, Refused, Released
+
+
+# --- outputs ------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RequestAreas:
+    """Ask the protocol for ``areas`` (the runtime calls `ReservationNode.request`)."""
+
+    areas: frozenset[str]
+
+
+@dataclass(frozen=True)
+class ReleaseAreas:
+    """Give ``areas`` back (`ReservationNode.release`); the release record is already stamped."""
+
+    areas: frozenset[str]
+
+
+@dataclass(frozen=True)
+class WithdrawRequest:
+    """Abandon the pending request for ``areas`` (`ReservationNode.withdraw`; ``request_id`` if known, else the
+    runtime looks it up in `ReservationNode.pending_requests`)."""
+
+    areas: frozenset[str]
+    request_id: str | None = None
+
+
+Action = RequestAreas | ReleaseAreas | WithdrawRequest
+
+
+@dataclass(frozen=True)
+class Command:
+    """The acceleration command u (eq. 1) and the controller's mode code ('j', 'vw', 'v'; 's' at rest, no leg)."""
+
+    u: tuple[float, float, float]
+    mode: str
+
+
+HOLD = Command((0.0, 0.0, 0.0), "s")
+
+
+@dataclass
+class BrainOutput:
+    command: Command | None = None
+    actions: list[Action] = field(default_factory=list)
+    records: list[rec.Record] = field(default_factory=list)
+
+    def extend(self, other: BrainOutput) -> BrainOutput:
+        self.actions.extend(other.actions)
+        self.records.extend(other.records)
+        if other.command is not None:
+            self.command = other.command
+        return self
+
+
+class MissionSource(Protocol):
+    def next(self, courier: str, here: str | None) -> str | None: ...
+
+
+@dataclass(frozen=True)
+class BrainConfig:
+    """Deadlock back-off (s, uniform range) and the rest tolerance of `start` (‖ẋ‖ below it counts as at rest)."""
+
+    backoff: tuple[float, float] = (0.2, 1.0)
+    rest_speed: float = 1e-3
+    retreat: bool = True
+    reroute: bool = True
+
+
+@dataclass(frozen=True)
+class Occupancy:
+    """What other couriers hold and wait for, as this node (a voter) knows it: courier → areas."""
+
+    held: Mapping[str, frozenset[str]] = field(default_factory=dict)
+    wanted: Mapping[str, frozenset[str]] = field(default_factory=dict)
+
+
+def occupancy_from_snapshot(snapshot: Mapping, me: str) -> Occupancy:
+    """`Occupancy` from `ReservationNode.snapshot()`: its voter grants (held) and voter queue (wanted)."""
+    maps: list[dict[str, set[str]]] = [{}, {}]
+    for index, key in enumerate(("voter_grants", "voter_queue")):
+        for item in snapshot.get(key, ()):
+            if item["courier"] != me:
+                maps[index].setdefault(item["courier"], set()).update(item["areas"])
+    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
+
+
+# --- the brain ----------------------------------------------------------------------------------------------------
+class CourierBrain:
+    """Mission executor and reservation logic of courier ``courier_id`` on ``layout`` (see the module docstring).
+
+    Phases: ``boot`` (waiting for the start area), ``seated`` (holding it, waiting for `go`), ``travel``
+    (following ``plan``), ``dwell`` (at a station until
+    ``wake_at``), ``idle`` (no mission left).
+    """
+
+    def __init__(self, layout: Layout, courier_id: str, missions: MissionSource, *,
+                 planner: RoutePlanner | None = None, conflicts: ConflictRelation | None = None,
+                 config: BrainConfig = BrainConfig(), controllers: dict | None = None,
+                 wait_for_go: bool = False) -> None:
+        from minifab.agents.courier_routing import conflict_relation
+
+        self.layout = layout
+        self.id = courier_id
+        self.missions = missions
+        self.planner = planner or RoutePlanner(layout)
+        self.conflicts = conflicts or conflict_relation(layout)
+        self.config = config
+        self.rng = random.Random(zlib.crc32(courier_id.encode()))
+        self._domain_checkers = controllers if controllers is not None else {}  # id(cert) -> HybridController
+        self.phase = "boot"
+        self.wait_for_go = wait_for_go  # once seated (start area held), wait for `go` before the first mission
+        self.held: set[str] = set()
+        self.area: str | None = None  # the area whose controller is active (or where it rests)
+        self.pose: tuple[float, float, float] | None = None  # last rest pose
+        self.station: str | None = None  # the station it is at (after arrival), else None
+        self.target: str | None = None  # mission target station
+        self.plan: Plan | None = None
+        self.leg = 0
+        self.at_rest = True
+        self.pending: str | None = None  # area requested, not yet granted
+        self.pending_since = 0.0
+        self.yielding = False  # withdrew for a deadlock: re-route once at rest
+        self.occupancy = Occupancy()
+        self._cycles_seen: dict[frozenset[str], int] = {}
+        self.wake_at: float | None = None
+        self._wake_kind = ""
+        self.controller: HybridController | None = None
+        self._deadlock_cycles: dict[str, tuple[str, ...]] = {}  # request area -> cycle, until resolved
+        self.stats = {"missions": 0, "handovers": 0, "stops": 0, "deadlocks": 0, "yields": 0, "reroutes": 0,
+                      "retreats": 0, "backoffs": 0, "longest_stop_s": 0.0}
+        self._stop_since: float | None = None
+
+    # --- queries (also used by the fleet simulation) --------------------------------------------------------
+    @property
+    def current_leg(self) -> Leg | None:
+        return self.plan.legs[self.leg] if self.plan is not None and self.phase == "travel" else None
+
+    @property
+    def next_leg(self) -> Leg | None:
+        if self.plan is None or self.phase != "travel" or self.leg + 1 >= len(self.plan.legs):
+            return None
+        return self.plan.legs[self.leg + 1]
+
+    @property
+    def next_area_held(self) -> bool:
+        nxt = self.next_leg
+        return nxt is not None and nxt.area in self.held
+
+    def domain_checker(self, leg: Leg) -> HybridController:
+        key = id(leg.certificate)
+        checker = self._domain_checkers.get(key)
+        if checker is None:
+            checker = self._domain_checkers[key] = HybridController(leg.certificate)
+        return checker
+
+    def handover_ready(self, x, v) -> bool:
+        """The next area is held and the state lies in its controller's domain."""
+        nxt = self.next_leg
+        return nxt is not None and nxt.area in self.held and self.domain_checker(nxt).in_domain(x, v)
+
+    # --- start and restart ----------------------------------------------------------------------------------
+    def start(self, t: float, x, v, held: Iterable[str] = (), target: str | None = None,
+              station: str | None = None, area: str | None = None) -> BrainOutput:
+        """(Re)start at sensed state (x, ẋ) with the node's persisted holdings ``held``; ``target``: a mission to
+        resume (else the mission source decides); ``station``: the station the courier stands at, if any;
+        ``area``: the area to start in when x lies in several domains (else a held one, else the widest)."""
+        out = BrainOutput(HOLD)
+        self.held = set(held)
+        x = (float(x[0]), float(x[1]), float(x[2]))
+        if math.sqrt(sum(c * c for c in v)) > self.config.rest_speed:
+            raise InputError(f"courier {self.id}: start at speed {tuple(v)}: the plant must be at rest")
+        inside = self._areas_containing(x)
+        if not inside:
+            raise InputError(f"courier {self.id}: pose {list(x)} lies in no area's controller domain")
+        if area is not None and area in inside:
+            inside.remove(area)
+            inside.insert(0, area)
+        held_inside = [a for a in inside if a in self.held]
+        self.area = held_inside[0] if held_inside else inside[0]
+        self.pose = x
+        self.station = station
+        self.target = target
+        if held_inside:
+            extra = self.held - {self.area}
+            if extra:
+                out.extend(self._release(t, extra))
+            out.extend(self._seated(t))
+        else:
+            self.phase = "boot"
+            out.extend(self._request(t, self.area))
+        return out
+
+    def _seated(self, t: float) -> BrainOutput:
+        if self.wait_for_go:
+            self.phase = "seated"
+            return BrainOutput()
+        return self._begin_mission(t)
+
+    def go(self, t: float) -> BrainOutput:
+        """Start the missions of a courier created with ``wait_for_go`` (e.g. once the whole fleet is seated:
+        a courier physically in an area it does not hold yet must not have that area granted to another)."""
+        self.wait_for_go = False
+        if self.phase == "seated":
+            return self._begin_mission(t)
+        return BrainOutput()
+
+    def _areas_containing(self, x) -> list[str]:
+        """Areas whose controller domain holds pose x, largest margin first (the footprint is inside them)."""
+        found = []
+        for area in self.layout.areas:
+            margin = area.domain.margin(x)
+            if margin >= 0.0:
+                found.append((-margin, area.id))
+        return [a for _, a in sorted(found)]
+
+    # --- protocol outputs ----------------------------------------------------------------------------------
+    def on_protocol(self, t: float, item, occupancy: Occupancy | None = None) -> BrainOutput:
+        """Feed one of the node's outputs (Granted/Refused/Released/Deadlock; `Send` is the runtime's);
+        ``occupancy`` (with a Deadlock: `occupancy_from_snapshot` of the node) is used to re-route."""
+        if occupancy is not None:
+            self.occupancy = occupancy
+        out = BrainOutput()
+        if isinstance(item, Granted):
+            new = set(item.areas) - self.held
+            self.held |= set(item.areas)
+            for area in sorted(new):
+                out.records.append(rec.grant(t, self.id, area))
+            if self.pending is not None and self.pending in item.areas:
+                self.pending = None
+                for area, cycle in list(self._deadlock_cycles.items()):
+                    out.records.append(rec.Deadlock(t, self.id, "resolved", cycle, self.id))
+                    del self._deadlock_cycles[area]
+            if self.phase == "boot" and self.area in self.held:
+                out.extend(self._seated(t))
+        elif isinstance(item, Refused):
+            if self.pending is not None and self.pending in item.areas:
+                self.pending = None
+                if item.reason != "withdrawn":
+                    out.records.append(rec.Withdraw(t, self.id, next(iter(sorted(item.areas))), item.reason))
+                    self._set_wake(t + self.rng.uniform(*self.config.backoff), "retry")
+        elif isinstance(item, Released):
+            self.held -= set(item.areas)
+        elif isinstance(item, Deadlock):
+            out.extend(self._on_deadlock(t, item))
+        return out
+
+    def _on_deadlock(self, t: float, item: Deadlock) -> BrainOutput:
+        out = BrainOutput()
+        self.stats["deadlocks"] += 1
+        out.records.append(rec.Deadlock(t, self.id, "detected", tuple(item.cycle), item.yielder))
+        key = frozenset(item.cycle)
+        seen = self._cycles_seen[key] = self._cycles_seen.get(key, 0) + 1
+        # The named yielder yields; a cycle seen again (the yielder could not get out of the way) makes every
+        # member that sees it yield too.
+        if (item.yielder != self.id and seen < 2) or self.pending is None or self.phase != "travel":
+            return out
+        area = self.pending
+        self.stats["yields"] += 1
+        rid = item.request_id if item.yielder == self.id else None
+        out.actions.append(WithdrawRequest(frozenset({area}), rid))
+        out.records.append(rec.Withdraw(t, self.id, area, "deadlock: yield"))
+        self._deadlock_cycles[area] = tuple(item.cycle)
+        self.pending = None
+        self.yielding = True
+        if self.at_rest:
+            out.extend(self._resolve(t))
+        return out
+
+    # --- events (called by `step`, or by the fleet simulation at the same instants) ------------------------
+    def hand_over(self, t: float) -> BrainOutput:
+        """Leg i+1's controller takes over (held, in domain): release A_i, request A_{i+2}."""
+        out = BrainOutput()
+        left = self.plan.legs[self.leg].area
+        self.leg += 1
+        self.controller = None
+        self.area = self.plan.legs[self.leg].area
+        self.stats["handovers"] += 1
+        self._end_stop(t)
+        self.at_rest = False
+        if left != self.area and left in self.held:
+            out.extend(self._release(t, {left}))
+        out.extend(self._reserve_ahead(t))
+        return out
+
+    def settle(self, t: float) -> BrainOutput:
+        """Settled at the active leg's goal (the fleet simulation snaps the state to the goal at rest)."""
+        out = BrainOutput()
+        leg = self.current_leg
+        if leg is None or self.at_rest:
+            return out
+        self.at_rest = True
+        self.pose = leg.goal
+        if self.leg + 1 < len(self.plan.legs):
+            self._stop_since = t
+            self.stats["stops"] += 1
+            if self.yielding:
+                out.extend(self._resolve(t))
+            return out
+        plan = self.plan
+        self.plan = None
+        if plan.kind == "retreat":  # let the others pass, then plan the mission again from here
+            self.target = plan.target
+            self._set_wake(t + self.rng.uniform(*self.config.backoff), "replan")
+            return out
+        out.records.append(rec.Mission(t, self.id, "done", plan.target))
+        self.stats["missions"] += 1
+        self.station = plan.target
+        self.target = None
+        dwell = self.layout.station(plan.target).dwell
+        self.phase = "dwell"
+        if dwell > 0:
+            self._set_wake(t + dwell, "dwell")
+        else:
+            out.extend(self._begin_mission(t))
+        return out
+
+    def wake(self, t: float) -> BrainOutput:
+        """Timers: end of a dwell, or a retry after a refusal / deadlock back-off."""
+        out = BrainOutput()
+        if self.wake_at is None or t < self.wake_at:
+            return out
+        kind, self.wake_at, self._wake_kind = self._wake_kind, None, ""
+        if kind == "dwell" and self.phase == "dwell":
+            out.extend(self._begin_mission(t))
+        elif kind == "replan" and self.phase == "travel" and self.plan is None:
+            out.extend(self._plan_to(t, self.target))
+        elif kind == "retry":
+            if self.phase == "boot" and self.pending is None:
+                out.extend(self._request(t, self.area))
+            elif self.phase == "travel" and self.pending is None:
+                out.extend(self._reserve_ahead(t))
+        return out
+
+    # --- the real-time control step --------------------------------------------------------------------------
+    def step(self, t: float, x, v) -> BrainOutput:
+        """One control period: timers, hand-over, settling, then the active controller's command."""
+        out = BrainOutput()
+        if self.wake_at is not None and t >= self.wake_at:
+            out.extend(self.wake(t))
+        if self.phase == "travel":
+            if self.handover_ready(x, v):
+                out.extend(self.hand_over(t))
+            elif not self.at_rest and settled(x, v, self.current_leg.goal):
+                out.extend(self.settle(t))
+        leg = self.current_leg
+        if leg is not None and (self.controller is None or self.controller.certificate is not leg.certificate):
+            self.controller = HybridController(leg.certificate)
+        if self.controller is not None:  # travelling, or holding the last goal while dwelling
+            control = self.controller.step(x, v)
+            out.command = Command(control.u, control.mode)
+        else:
+            out.command = HOLD
+        return out
+
+    # --- records ---------------------------------------------------------------------------------------------
+    def state_record(self, t: float, x, v, mode: str) -> rec.State:
+        return rec.State(t, self.id, (float(x[0]), float(x[1]), float(x[2])), tuple(float(c) for c in v), mode,
+                         self.area, tuple(sorted(self.held)))
+
+    # --- internals -------------------------------------------------------------------------------------------
+    def _set_wake(self, when: float, kind: str) -> None:
+        self.wake_at, self._wake_kind = when, kind
+
+    def _end_stop(self, t: float) -> None:
+        if self._stop_since is not None:
+            self.stats["longest_stop_s"] = max(self.stats["longest_stop_s"], t - self._stop_since)
+            self._stop_since = None
+
+    def _request(self, t: float, area: str) -> BrainOutput:
+        self.pending = area
+        self.pending_since = t
+        return BrainOutput(actions=[RequestAreas(frozenset({area}))], records=[rec.Request(t, self.id, area)])
+
+    def _release(self, t: float, areas: set[str]) -> BrainOutput:
+        areas = set(areas) & self.held
+        out = BrainOutput()
+        if areas:
+            for area in sorted(areas):
+                out.records.append(rec.release(t, self.id, area))
+            out.actions.append(ReleaseAreas(frozenset(areas)))
+            self.held -= areas
+        return out
+
+    def _reserve_ahead(self, t: float) -> BrainOutput:
+        nxt = self.next_leg
+        if nxt is None or nxt.area in self.held or self.pending is not None:
+            return BrainOutput()
+        return self._request(t, nxt.area)
+
+    def _begin_mission(self, t: float) -> BrainOutput:
+        out = BrainOutput()
+        target = self.target or self.missions.next(self.id, self.station)
+        if target is None:
+            self.phase = "idle"
+            return out
+        self.target = target
+        out.records.append(rec.Mission(t, self.id, "start", target))
+        out.extend(self._plan_to(t, target))
+        return out
+
+    def _plan_to(self, t: float, target: str) -> BrainOutput:
+        plan = self.planner.mission_plan(self.area, self.pose, target)
+        if plan is None:
+            raise InputError(f"{self.layout.path}: courier {self.id}: no route from area {self.area!r} to station "
+                             f"{target!r}")
+        return self._follow(t, plan)
+
+    def _follow(self, t: float, plan: Plan) -> BrainOutput:
+        self.plan = plan
+        self.leg = 0
+        self.phase = "travel"
+        self.station = None
+        self.controller = None
+        self._end_stop(t)
+        self.at_rest = False
+        return self._reserve_ahead(t)
+
+    def _blocked(self, wanted: bool) -> set[str]:
+        """Areas conflicting with what other couriers hold (and, with ``wanted``, wait for)."""
+        blocked: set[str] = set()
+        maps = (self.occupancy.held, self.occupancy.wanted) if wanted else (self.occupancy.held,)
+        for table in maps:
+            for areas in table.values():
+                for area in areas:
+                    blocked |= self.conflicts.neighbours(area)
+        return blocked
+
+    def _resolve(self, t: float) -> BrainOutput:
+        """At rest after yielding: re-route around busy areas, else retreat, else back off and ask again."""
+        self.yielding = False
+        out = BrainOutput()
+        plan = self.plan
+        stuck = plan.legs[self.leg + 1].area if plan is not None and self.leg + 1 < len(plan.legs) else None
+        for strict in (True, False):
+            blocked = self._blocked(strict) - {self.area}
+            if stuck is not None:
+                blocked.add(stuck)
+            if self.config.reroute:
+                alt = self.planner.mission_plan(self.area, self.pose, plan.target, avoid=blocked)
+                if alt is not None and len(alt.legs) > 1 and alt.legs[1].area != stuck:
+                    self.stats["reroutes"] += 1
+                    return out.extend(self._follow(t, alt))
+            if self.config.retreat:
+                for transition in self.planner.outgoing[self.area]:
+                    into = transition.target
+                    if into in blocked or into == stuck:
+                        continue
+                    retreat = self.planner.retreat_plan(self.area, into, plan.target)
+                    if retreat is not None:
+                        self.stats["retreats"] += 1
+                        return out.extend(self._follow(t, retreat))
+        self.stats["backoffs"] += 1
+        self._set_wake(t + self.rng.uniform(*self.config.backoff), "retry")
+        return out

@@ -1,0 +1,171 @@
+"""Routing from where a courier *is* (an area and a pose) to a station, and retreat moves, for `CourierBrain`.
+
+`minifab.agents.routing` routes station → station; a courier that re-routes around a deadlock, retreats or restarts
+is somewhere else: at rest at a transition goal or wherever it stopped. `RoutePlanner` searches the same transition
+graph (same edge costs: `leg_time` plus `SWITCH_PENALTY`, one-ways honoured) from a pseudo-station at the pose, with
+an adjacency index so large layouts stay cheap, and caches answers (positions at rest repeat: stations, goals).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import networkx as nx
+
+from minifab.agents.layout import Layout, Station, Transition
+from minifab.agents.monitor import layout_conflicts
+from minifab.agents.routing import SWITCH_PENALTY, Route, cruise_speed, leg_time
+from minifab.control.certify import Certificate
+from minifab.protocol.conflicts import ConflictRelation
+
+START, END = ("start",), ("end",)
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One controller of a plan: drive inside ``area`` to ``certificate.goal`` (certified for that area)."""
+
+    area: str
+    certificate: Certificate
+
+    @property
+    def goal(self) -> tuple[float, float, float]:
+        return self.certificate.goal
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Legs to follow in order. ``kind``: "mission" (ends at station ``target``) or "retreat" (ends at rest in a
+    neighbouring area; the mission to ``target`` is planned again from there)."""
+
+    legs: tuple[Leg, ...]
+    target: str
+    kind: str = "mission"
+
+    @property
+    def areas(self) -> tuple[str, ...]:
+        return tuple(leg.area for leg in self.legs)
+
+
+def conflict_relation(layout: Layout) -> ConflictRelation:
+    """Two areas conflict when their interiors intersect (the monitor's rule, from the layout's polygons)."""
+    return layout_conflicts({area.id: area.polygon for area in layout.areas})
+
+
+class RoutePlanner:
+    """Routes from (area, pose) to a station over one layout's transition graph; answers are cached."""
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self.outgoing: dict[str, list[Transition]] = {a.id: [] for a in layout.areas}
+        for t in layout.transitions:
+            self.outgoing[t.source].append(t)
+        self.stations_in: dict[str, list[Station]] = {a.id: [] for a in layout.areas}
+        for s in layout.stations:
+            self.stations_in[s.area].append(s)
+        self._cache: dict[tuple, tuple[Route, ...]] = {}
+        self._base: nx.DiGraph | None = None
+
+    # --- graph ------------------------------------------------------------------------------------------------
+    def _base_graph(self) -> nx.DiGraph:
+        """Transitions as nodes, an edge t → n when n leaves the area t enters (no immediate U-turn)."""
+        if self._base is None:
+            graph = nx.DiGraph()
+            for t in self.layout.transitions:
+                graph.add_node(("t", t.source, t.target), transition=t)
+            for t in self.layout.transitions:
+                for n in self.outgoing[t.target]:
+                    if n.target != t.source:
+                        graph.add_edge(("t", t.source, t.target), ("t", n.source, n.target),
+                                       weight=SWITCH_PENALTY + leg_time(t.goal, n.goal, cruise_speed(
+                                           self.layout, n.certificate)))
+            self._base = graph
+        return self._base
+
+    def routes(self, area: str, pose: Sequence[float], target: str, *, avoid: Iterable[str] = (),
+               k: int = 1) -> tuple[Route, ...]:
+        """Up to k fastest routes from ``pose`` in ``area`` to station ``target`` visiting no area twice and
+        entering no area of ``avoid`` (the current and the target area are never avoided)."""
+        pose = (float(pose[0]), float(pose[1]), float(pose[2]))
+        blocked = frozenset(avoid) - {area, self.layout.station(target).area}
+        key = (area, pose, target, blocked, k)
+        found = self._cache.get(key)
+        if found is None:
+            found = self._search(area, pose, target, blocked, k)
+            if len(self._cache) > 20000:
+                self._cache.clear()
+            self._cache[key] = found
+        return found
+
+    def _search(self, area, pose, target_id, blocked, k) -> tuple[Route, ...]:
+        layout = self.layout
+        here = Station(f"@{area}", pose, area, 0.0)
+        target = layout.station(target_id)
+        graph = self._base_graph()
+        if blocked:
+            graph = graph.subgraph(n for n, d in graph.nodes(data=True)
+                                   if d["transition"].source not in blocked and d["transition"].target not in blocked)
+        graph = nx.DiGraph(graph)
+        graph.add_nodes_from([START, END])
+        for t in self.outgoing[area]:
+            node = ("t", t.source, t.target)
+            if node in graph:
+                graph.add_edge(START, node, weight=SWITCH_PENALTY + leg_time(pose, t.goal, cruise_speed(
+                    layout, t.certificate)))
+        for t in layout.transitions:
+            node = ("t", t.source, t.target)
+            if t.target == target.area and node in graph:
+                speed = cruise_speed(layout, target.certificate)
+                graph.add_edge(node, END, weight=leg_time(t.goal, target.pose, speed))
+        if area == target.area:
+            graph.add_edge(START, END, weight=leg_time(pose, target.pose, cruise_speed(layout, target.certificate)))
+        found: list[Route] = []
+        try:
+            for path in nx.shortest_simple_paths(graph, START, END, weight="weight"):
+                transitions = tuple(graph.nodes[n]["transition"] for n in path[1:-1])
+                areas = (area, *(t.target for t in transitions))
+                if len(set(areas)) != len(areas):
+                    continue
+                cost = sum(graph.edges[a, b]["weight"] for a, b in itertools.pairwise(path))
+                found.append(Route(here, target, areas, transitions, cost))
+                if len(found) >= k:
+                    break
+        except nx.NetworkXNoPath:
+            pass
+        return tuple(found)
+
+    # --- plans ------------------------------------------------------------------------------------------------
+    def mission_plan(self, area: str, pose, target: str, *, avoid: Iterable[str] = ()) -> Plan | None:
+        """The fastest plan to station ``target`` (None if every route enters ``avoid``)."""
+        found = self.routes(area, pose, target, avoid=avoid)
+        return plan_from_route(found[0]) if found else None
+
+    def retreat_goals(self, area: str, exclude: str) -> list[tuple[float, Certificate]]:
+        """Certified goals of ``area``'s controller to park at: its stations and its transition goals, except the
+        one towards ``exclude``; with the distance from that transition goal (farther first)."""
+        back = next((t.goal for t in self.outgoing[area] if t.target == exclude), None)
+        goals = [s.certificate for s in self.stations_in[area] if s.certificate is not None]
+        goals += [t.certificate for t in self.outgoing[area] if t.target != exclude and t.certificate is not None]
+        ref = back or (goals[0].goal if goals else (0.0, 0.0, 0.0))
+        scored = [(abs(c.goal[0] - ref[0]) + abs(c.goal[1] - ref[1]), c) for c in goals]
+        scored.sort(key=lambda item: -item[0])
+        return scored
+
+    def retreat_plan(self, area: str, into: str, target: str) -> Plan | None:
+        """Move from ``area`` into the neighbouring area ``into`` and park there (then plan to ``target`` again)."""
+        step = next((t for t in self.outgoing[area] if t.target == into), None)
+        if step is None or step.certificate is None:
+            return None
+        goals = self.retreat_goals(into, area)
+        if not goals:
+            return None
+        return Plan((Leg(area, step.certificate), Leg(into, goals[0][1])), target, "retreat")
+
+
+def plan_from_route(route: Route) -> Plan:
+    certificates = [t.certificate for t in route.transitions] + [route.target.certificate]
+    if any(c is None for c in certificates):
+        raise ValueError("the layout was loaded without certificates: load it with certify_goals=True")
+    return Plan(tuple(Leg(a, c) for a, c in zip(route.areas, certificates, strict=True)), route.target.id)

@@ -1,0 +1,94 @@
+"""Virtual-time fleet simulation: small fleets with crossing missions, a head-on deadlock resolved, recording and
+summary contract, determinism, and the physical seating limit of the grid layout (docs/fleet-sim.md)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from minifab.agents.cli import main
+from minifab.agents.errors import InputError
+from minifab.agents.fleet_sim import FleetConfig, FleetSim
+from minifab.agents.layout import bundled_layout, load_layout
+from minifab.agents.missions import ScriptedMissions, StartPlace
+from minifab.agents.recording import read_recording
+
+CONTRACT = ("missions_completed", "collisions", "area_violations", "reservation_overlaps", "deadlocks_detected",
+            "deadlocks_resolved", "longest_wait_s", "acquire_latency_ms", "throughput_per_min")
+
+
+def scripted(layout, starts, script, seconds, **config):
+    places = [StartPlace(layout.station(s).area, layout.station(s).pose, s) for s in starts]
+    ids = [f"C{i + 1}" for i in range(len(starts))]
+    missions = ScriptedMissions(dict(zip(ids, script, strict=True)))
+    return FleetSim(layout, FleetConfig(couriers=len(starts), sim_seconds=seconds, seed=1, **config),
+                    missions=missions, places=places).run()
+
+
+def assert_clean(summary):
+    assert summary["collisions"] == 0
+    assert summary["area_violations"] == 0
+    assert summary["reservation_overlaps"] == 0
+    assert summary["checks"]["node_reservation_overlaps"] == 0
+
+
+def test_grid_crossing_missions_all_done():
+    grid = load_layout(bundled_layout("grid"))
+    summary = scripted(grid, ["sw", "ne"], [["ne", "sw"], ["sw", "ne"]], 120)
+    assert_clean(summary)
+    assert summary["missions_completed"] == 4
+    assert summary["audit"] == "records"  # every 10 ms state went through the monitor's Auditor
+    assert summary["longest_wait_s"] < summary["wait_bound_s"]
+
+
+def test_minifactory_head_on_deadlock_resolved():
+    factory = load_layout(bundled_layout("minifactory"))
+    summary = scripted(factory, ["load", "unload"], [["unload"], ["load"]], 60)
+    assert_clean(summary)
+    assert summary["missions_completed"] == 2
+    assert summary["deadlocks_detected"] >= 1
+    assert summary["deadlocks_resolved"] == summary["deadlocks_detected"]
+
+
+def test_l_corridor_lifelong_missions():
+    corridor = load_layout(bundled_layout("l-corridor"))
+    summary = FleetSim(corridor, FleetConfig(couriers=1, sim_seconds=60, seed=3)).run()
+    assert_clean(summary)
+    assert summary["missions_completed"] >= 5
+    assert summary["cache"]["hit_rate"] > 0.5  # repeated legs from rest are cached
+
+
+def test_fast_audit_agrees_on_a_clean_run():
+    grid = load_layout(bundled_layout("grid"))
+    summary = scripted(grid, ["nw", "se"], [["se", "nw"], ["nw", "se"]], 60, audit="fast")
+    assert_clean(summary)
+    assert summary["audit"] == "fast" and summary["missions_completed"] == 4
+
+
+def test_same_seed_same_run():
+    grid = load_layout(bundled_layout("grid"))
+    runs = [FleetSim(grid, FleetConfig(couriers=2, sim_seconds=20, seed=7)).run() for _ in range(2)]
+    for key in CONTRACT:
+        assert runs[0][key] == runs[1][key]
+
+
+def test_cli_writes_recording_and_summary(tmp_path):
+    record, out = tmp_path / "run.jsonl", tmp_path / "summary.json"
+    status = main(["simulate-fleet", str(bundled_layout("grid")), "--couriers", "2", "--sim-seconds", "10",
+                   "--seed", "2", "--record", str(record), "--json", str(out), "--quiet"])
+    assert status == 0
+    summary = json.loads(out.read_text())
+    assert all(key in summary for key in CONTRACT)
+    assert set(summary["acquire_latency_ms"]) >= {"p50", "p99"}
+    kinds = {r.type for _, r in read_recording(record)}
+    assert {"header", "state", "grant", "request", "mission"} <= kinds
+
+
+def test_grid_cannot_seat_fifty_couriers():
+    """Every courier must hold its start area and conflicting areas exclude each other: the 4 × 4 grid seats at
+    most 4 couriers, so the 50-courier run of the issue needs a larger layout (docs/fleet-sim.md)."""
+    grid = load_layout(bundled_layout("grid"))
+    with pytest.raises(InputError, match="seats at most 4"):
+        FleetSim(grid, FleetConfig(couriers=50, sim_seconds=3600))
+    assert main(["simulate-fleet", "grid", "--couriers", "50", "--sim-seconds", "3600", "--quiet"]) == 2
