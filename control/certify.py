@@ -26,7 +26,7 @@ import numpy as np
 
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError
-from minifab.control.field import make_field
+from minifab.control.field import design_field, make_field
 from minifab.control.params import DEFAULT_PARAMS, ControllerParams
 
 #: sup_𝒫 ‖v̂‖_V after scaling V*: the field's top speed as a fraction of the velocity limit (3).
@@ -86,10 +86,13 @@ class Certificate:
     feedforward_bound: float  # U₁ = sup Υ(Dv̂ v̂)
     speed_bound: float  # sup ‖v̂‖_V after scaling
     checks: tuple[Check, ...]
+    velocity_field: object = None  # the certified field (None: rebuilt from params and the scaled V*)
 
     @property
     def field(self):
-        return make_field(self.params.field, self.goal, self.params.alpha, self.vstar)
+        if self.velocity_field is not None:
+            return self.velocity_field
+        return make_field(self.params.field, self.goal, self.params.alpha, self.vstar, self.params)
 
     @property
     def r_v(self) -> float:
@@ -143,12 +146,16 @@ def certify(
             f"V l_i has a component {worst8:.3g} off l_i", face=face8,
         )
 
-    field = make_field(params.field, goal, params.alpha, params.vstar)
+    field = design_field(params, goal, domain)
     speed, speed_point = _sup_speed(domain, field, V)
-    scale = min(1.0, speed_margin / speed)
-    vstar = tuple(v * scale for v in params.vstar)
-    field = make_field(params.field, goal, params.alpha, vstar)
-    speed *= scale
+    if params.field == "paper":  # v̂ is linear in V*: one exact rescaling
+        scale = min(1.0, speed_margin / speed)
+        vstar = tuple(v * scale for v in params.vstar)
+        field = make_field(params.field, goal, params.alpha, vstar)
+        speed *= scale
+    else:  # nonlinear in the cruise speeds: bisect the largest scale whose sup meets the margin
+        scale, field, speed, speed_point = _fit_speed(domain, field, V, speed_margin, speed, speed_point)
+        vstar = field.vstar
     checks.append(Check("(3) field speed sup ‖v̂‖_V", speed <= speed_margin + 1e-12, speed, speed_margin, None,
                         speed_point))
 
@@ -204,6 +211,7 @@ def certify(
     return Certificate(
         domain=domain, goal=goal, params=params, vstar=vstar, vstar_scale=scale, eps_v=0.5 * r_v * r_v,
         eps_w=eps_w, slab=slab, clearance_rate=lam, feedforward_bound=u1, speed_bound=speed, checks=tuple(checks),
+        velocity_field=field,
     )
 
 
@@ -230,12 +238,36 @@ def _sup_speed(domain: ConvexDomain, field, V: np.ndarray) -> tuple[float, tuple
     best, best_point = 0.0, None
     for _, pts, h in _edge_points(domain):
         X = np.column_stack([pts, np.full(len(pts), theta)])
-        s = np.sqrt(np.sum(V * field.velocity(X) ** 2, axis=1))
+        v2 = V * field.velocity(X) ** 2
+        s = np.sqrt(np.sum(v2, axis=1))
         i = int(np.argmax(s))
-        bound = float(s[i]) + lipschitz * h / 2
+        if field.name == "paper":
+            bound = float(s[i]) + lipschitz * h / 2
+        else:  # |v̂_j| grows with |e_j|, and |e_j| is convex along an edge: per axis, a sample pair bounds between
+            pair = np.maximum(v2[1:], v2[:-1])
+            bound = float(np.sqrt(np.sum(pair, axis=1)).max())
         if bound > best:
             best, best_point = bound, tuple(float(c) for c in X[i])
     return best, best_point
+
+
+def _fit_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float, speed: float, point):
+    """Largest scale s ≤ 1 of the field's V* with sup_𝒫 ‖v̂‖_V ≤ margin (the speed grows with s), by bisection."""
+    if speed <= margin:
+        return 1.0, field, speed, point
+    lo, hi = 0.0, 1.0
+    best = None
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        trial = field.scaled(mid)
+        s, p = _sup_speed(domain, trial, V)
+        if s <= margin:
+            lo, best = mid, (mid, trial, s, p)
+        else:
+            hi = mid
+    if best is None:
+        raise CertificationError("(3)", f"no scale of V* brings sup ‖v̂‖_V below {margin:g} (found {speed:.3g})")
+    return best
 
 
 def _sup_euclidean_speed(domain: ConvexDomain, field) -> float:

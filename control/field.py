@@ -90,10 +90,40 @@ class PaperField:
         return PaperField(self.goal, self.alpha, tuple(v * factor for v in self.vstar))
 
 
-def make_field(kind: str, goal, alpha, vstar):
-    """The field family named in a scenario's `[controller] field`."""
+#: Field families selectable with a scenario's `[controller] field`.
+FIELD_KINDS = ("paper", "fast")
+
+
+def make_field(kind: str, goal, alpha, vstar, params=None):
+    """The field family named in a scenario's `[controller] field`, with (certified) V* `vstar`.
+
+    "paper": eq. (9) with `alpha`. "fast": `minifab.control.fast_field.FastField` with cruise speeds `vstar`, its
+    braking curve and gain designed from `params` (envelope, k; Table 1 defaults if None); `alpha` is unused.
+    """
     if kind == "paper":
         return PaperField(tuple(map(float, goal)), tuple(map(float, alpha)), tuple(map(float, vstar)))
+    if kind == "fast":
+        from minifab.control.fast_field import FastField
+
+        base = _design(goal, params)
+        return FastField(base.goal, tuple(map(float, vstar)), base.accel, base.gain)
     from minifab.control.errors import ControlError
 
-    raise ControlError(f"unknown velocity field family {kind!r} (known: 'paper')")
+    raise ControlError(f"unknown velocity field family {kind!r} (known: {', '.join(map(repr, FIELD_KINDS))})")
+
+
+def design_field(params, goal, domain=None):
+    """The unscaled field `certify` starts from: eq. (9) with the scenario's V*, or the fast field designed for the
+    area (its cruise speeds from the area's extent, capped by V*)."""
+    if params.field == "paper":
+        return make_field("paper", goal, params.alpha, params.vstar)
+    if params.field == "fast":
+        return _design(goal, params, domain)
+    return make_field(params.field, goal, params.alpha, params.vstar)
+
+
+def _design(goal, params, domain=None):
+    from minifab.control.fast_field import FastField
+    from minifab.control.params import DEFAULT_PARAMS
+
+    return FastField.design(goal, params if params is not None else DEFAULT_PARAMS, domain)

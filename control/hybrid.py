@@ -1,8 +1,11 @@
 """The hybrid controller of §3: join Φ_J (22)–(31) then velocity Φ_V (11), sequenced monotonically.
 
-Modes: ``j`` (join), ``vw`` (Φ_V with the state in 𝒩_w but not 𝒩_v), ``v`` (Φ_V in 𝒩_v); ``s`` is the stop
-controller's code (`minifab.control.stop`). Activation follows the state's membership in each controller's domain;
-a controller, once active, is never left for a lower one (no backwards transitions).
+Modes: ``s`` (stop Φ_S, `minifab.control.stop`), ``j`` (join), ``vw`` (Φ_V with the state in 𝒩_w but not 𝒩_v),
+``v`` (Φ_V in 𝒩_v). Activation follows the state's membership in each controller's domain, highest first; a
+controller, once active, is never left for a lower one (no backwards transitions): s → j → v. Φ_S runs only from
+states outside the join and velocity domains; its plan (docs/control-stop.md) is fixed at activation, and every
+stop step hands over to Φ_V as soon as the state enters its domain, and to Φ_J once the state is in the join domain
+with the stop all but over or no face pressing (`join_accepts`).
 
 Interpretations (docs/control.md): ζ = v̂ᵀẋ/v̂ᵀv̂ and w = ẋ − ζv̂ with ζ := 0, w := ẋ where v̂ᵀv̂ ≤ `ZERO_FIELD`
 (at the goal); the feed-forward of (11) uses ζ clipped to [0, 1] (on 𝒩_w and 𝒱 this is ζ itself); Φ_V's domain
@@ -20,11 +23,16 @@ from dataclasses import dataclass
 
 from minifab.control.certify import Certificate
 from minifab.control.errors import StartError
+from minifab.control.stop import StopController, StopPlan
 
 #: v̂ᵀv̂ at or below which the field counts as zero (the goal) in ζ and w.
 ZERO_FIELD = 1e-24
 
 MODE_RANK = {"s": 0, "j": 1, "vw": 2, "v": 2}
+#: ‖ẋ‖_V at or below which Φ_S hands over to Φ_J (Φ_V takes over as soon as the state enters its domain).
+HANDOVER_SPEED = 1e-3
+#: Σδ at or below which Φ_S hands over to Φ_J at any speed.
+HANDOVER_DELTA = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +74,8 @@ class HybridController:
         upsilon = self.upsilon
         # u_{l,i} = l_i/Υ(l_i): the largest acceleration along face i's normal; a_i = 1/Υ(l_i) its size (25).
         self.normal_accel = [1.0 / upsilon(n) for n in self.normals]
+        self.stopper = StopController.from_certificate(certificate)
+        self.stop_plan: StopPlan | None = None
         self.mode: str | None = None
         self.saturations = 0
 
@@ -143,13 +153,30 @@ class HybridController:
             return False
         return self.delta_sum(x, v, betas) < 1.0
 
+    def join_accepts(self, x, v, betas) -> bool:
+        """Whether Φ_S hands over to Φ_J: the join domain, once the stop is all but over (‖ẋ‖_V ≤ `HANDOVER_SPEED`)
+        or no face is pressing (Σδ ≤ `HANDOVER_DELTA`).
+
+        Φ_J's avoidance (25) brakes toward each face exactly enough to stop *on* it, so from a state whose stop is
+        tight, or beside an acute corner (where Σδ < 1 is not invariant under Φ_J), it can run into the face under
+        sampling; Φ_S's plan is proven to stop inside (docs/control-stop.md). Φ_V still takes over at once."""
+        if not self.in_join_domain(x, v, betas):
+            return False
+        return self.velocity_norm(v) <= HANDOVER_SPEED or self.delta_sum(x, v, betas) <= HANDOVER_DELTA
+
+    def in_stop_domain(self, x, v) -> bool:
+        """Φ_S's domain 𝒟_S: (3), (5) and a straight or per-axis stop plan inside 𝒫 (an inner approximation of 𝒮)."""
+        return self.stopper.plan(x, v) is not None
+
     def classify(self, x, v) -> str | None:
-        """The highest controller whose domain holds the state: 'v', 'vw', 'j' or None."""
+        """The highest controller whose domain holds the state: 'v', 'vw', 'j', 's' or None (unsavable)."""
         betas = self.betas(x)
         code = self.velocity_domain_code(x, v, betas)
         if code is not None:
             return code
-        return "j" if self.in_join_domain(x, v, betas) else None
+        if self.in_join_domain(x, v, betas):
+            return "j"
+        return "s" if self.in_stop_domain(x, v) else None
 
     def in_domain(self, x, v) -> bool:
         """Whether this controller may take over at state (x, ẋ) (used for chaining)."""
@@ -157,21 +184,31 @@ class HybridController:
 
     def reset(self) -> None:
         self.mode = None
+        self.stop_plan = None
 
     # --- control --------------------------------------------------------------------------------------------
     def step(self, x, v) -> ControlOutput:
         """One control step at state (x, ẋ): the sequenced hybrid law."""
         mode = self.mode
-        if mode is None or mode == "j":
+        if mode is None or mode == "j" or mode == "s":
             betas = self.betas(x)
             code = self.velocity_domain_code(x, v, betas)
             if code is None:
-                if mode is None and not self.in_join_domain(x, v, betas):
-                    raise StartError(
-                        f"start x={tuple(x)}, v={tuple(v)} is outside every controller's domain "
-                        f"(Σδ={self.delta_sum(x, v, betas):.3g}, ‖ẋ‖_V={self.velocity_norm(v):.3g}, "
-                        f"min β={min(betas):.3g})"
-                    )
+                if mode is None:
+                    stopping = not self.in_join_domain(x, v, betas)
+                else:
+                    stopping = mode == "s" and not self.join_accepts(x, v, betas)
+                if stopping:
+                    if mode is None:
+                        self.stop_plan = self.stopper.plan(x, v)
+                        if self.stop_plan is None:
+                            raise StartError(
+                                f"start x={tuple(x)}, v={tuple(v)} is unsavable: outside every controller's domain "
+                                f"(Σδ={self.delta_sum(x, v, betas):.3g}, ‖ẋ‖_V={self.velocity_norm(v):.3g}, "
+                                f"min β={min(betas):.3g}, and no straight or per-axis stop stays inside 𝒫)"
+                            )
+                    self.mode = "s"
+                    return self._finish(self.stopper.command(self.stop_plan, v), "s")
                 self.mode = "j"
                 return self._join(x, v, betas)
             mode = code
