@@ -1,0 +1,344 @@
+"""Typed, versioned protocol messages and their wire form (compact JSON, one object per message).
+
+Every message carries ``v`` (the wire version), ``t`` (its type tag), ``s`` (the sending node) and ``c`` (the
+sender's Lamport clock). :func:`decode` accepts only exactly-shaped messages of a known version: unknown or missing
+keys, wrong types, out-of-range numbers, oversize payloads, ids that do not belong to the sender, or a sender field
+that disagrees with the transport-level sender raise :class:`MalformedMessage`. See ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+from minifab.protocol.errors import ProtocolError
+
+VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 1024
+MAX_ID_CHARS = 128
+MAX_AREAS = 1024
+MAX_PATH = 256
+MAX_INT = 2**53 - 1
+
+
+class MalformedMessage(ProtocolError):
+    """Bytes that are not a well-formed message of this protocol version (dropped and counted by the node)."""
+
+
+@dataclass(frozen=True)
+class Blocker:
+    """A request standing in another's way: its courier, request id and Lamport timestamp."""
+
+    courier: str
+    rid: str
+    ts: int
+
+
+def request_id(courier: str, seq: int) -> str:
+    """The id of a courier's ``seq``-th request: unique forever because ``seq`` is persisted."""
+    return f"{courier}#{seq}"
+
+
+def request_owner(rid: str) -> str:
+    """The courier that issued request ``rid``."""
+    return rid.rpartition("#")[0]
+
+
+@dataclass(frozen=True)
+class Message:
+    """Base of every message: ``sender`` node id and its Lamport clock ``lc``."""
+
+    sender: str
+    lc: int
+
+    TAG: ClassVar[str] = ""
+
+
+@dataclass(frozen=True)
+class Request(Message):
+    """Requester → all voters: please grant ``areas`` to my ``seq``-th request (priority ``(ts, sender)``)."""
+
+    inc: int
+    seq: int
+    ts: int
+    areas: frozenset[str]
+    lwm: int  # every request of the sender with a lower seq is finished everywhere
+
+    TAG: ClassVar[str] = "req"
+
+    @property
+    def rid(self) -> str:
+        return request_id(self.sender, self.seq)
+
+
+@dataclass(frozen=True)
+class Grant(Message):
+    """Voter → requester: my vote for ``rid``, numbered ``grant`` (unique per voter, never reused)."""
+
+    rid: str
+    grant: int
+
+    TAG: ClassVar[str] = "grant"
+
+
+@dataclass(frozen=True)
+class Queued(Message):
+    """Voter → requester: ``rid`` waits; ``blockers`` are the requests in its way at this voter."""
+
+    rid: str
+    blockers: tuple[Blocker, ...]
+
+    TAG: ClassVar[str] = "queued"
+
+
+@dataclass(frozen=True)
+class Inquire(Message):
+    """Voter → requester of a younger grant: an older request waits; relinquish vote ``grant`` if not held."""
+
+    rid: str
+    grant: int
+
+    TAG: ClassVar[str] = "inquire"
+
+
+@dataclass(frozen=True)
+class Relinquish(Message):
+    """Requester → voter: I give back vote ``grant`` for my pending ``rid`` (and never count it again)."""
+
+    inc: int
+    rid: str
+    grant: int
+
+    TAG: ClassVar[str] = "relinquish"
+
+
+@dataclass(frozen=True)
+class Held(Message):
+    """Requester → voter, answering an inquiry: ``rid`` already holds its areas, it cannot yield."""
+
+    rid: str
+    grant: int
+
+    TAG: ClassVar[str] = "held"
+
+
+@dataclass(frozen=True)
+class Release(Message):
+    """Requester → all voters: of ``rid`` I now hold only ``keep`` (empty: finished or withdrawn)."""
+
+    inc: int
+    rid: str
+    keep: frozenset[str]
+    lwm: int
+
+    TAG: ClassVar[str] = "release"
+
+
+@dataclass(frozen=True)
+class ReleaseAck(Message):
+    """Voter → requester: I applied release ``keep`` of ``rid``."""
+
+    rid: str
+    keep: frozenset[str]
+
+    TAG: ClassVar[str] = "release_ack"
+
+
+@dataclass(frozen=True)
+class Probe(Message):
+    """Deadlock probe (edge chasing): ``path`` is a chain of waiting requests starting at the initiator's."""
+
+    initiator: str
+    path: tuple[Blocker, ...]
+    via: str  # the receiver's request that the last request on the path waits for
+
+    TAG: ClassVar[str] = "probe"
+
+
+@dataclass(frozen=True)
+class ForceRelease(Message):
+    """Operator, via any node → all: drop every grant and request of ``courier`` (removed from the platen)."""
+
+    courier: str
+    op: str
+
+    TAG: ClassVar[str] = "force"
+
+
+@dataclass(frozen=True)
+class ForceAck(Message):
+    """Node → issuer of force-release ``op``: applied."""
+
+    courier: str
+    op: str
+
+    TAG: ClassVar[str] = "force_ack"
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    Request,
+    Grant,
+    Queued,
+    Inquire,
+    Relinquish,
+    Held,
+    Release,
+    ReleaseAck,
+    Probe,
+    ForceRelease,
+    ForceAck,
+)
+_BY_TAG: dict[str, type[Message]] = {cls.TAG: cls for cls in MESSAGE_TYPES}
+_WIRE_NAMES = {"sender": "s", "lc": "c"}
+_KIND: dict[str, str] = {
+    "sender": "id",
+    "lc": "int",
+    "inc": "int",
+    "seq": "int",
+    "ts": "int",
+    "lwm": "int",
+    "grant": "int",
+    "areas": "areas",
+    "keep": "areas",
+    "rid": "rid",
+    "blockers": "path",
+    "path": "path",
+    "initiator": "id",
+    "courier": "id",
+    "op": "id",
+    "via": "rid",
+}
+_FIELDS: dict[type[Message], tuple[str, ...]] = {cls: tuple(f.name for f in fields(cls)) for cls in MESSAGE_TYPES}
+
+
+def _wire(name: str) -> str:
+    return _WIRE_NAMES.get(name, name)
+
+
+def _to_json(kind: str, value: Any) -> Any:
+    if kind == "areas":
+        return sorted(value)
+    if kind == "path":
+        return [[b.courier, b.rid, b.ts] for b in value]
+    return value
+
+
+_LAYOUT: dict[type[Message], tuple[tuple[str, str, str], ...]] = {
+    cls: tuple((name, _wire(name), _KIND[name]) for name in names) for cls, names in _FIELDS.items()
+}
+_ENCODER = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False)
+
+
+def encode(message: Message) -> bytes:
+    """The wire form of ``message``: compact UTF-8 JSON with ``v`` and ``t`` first."""
+    obj: dict[str, Any] = {"v": VERSION, "t": message.TAG}
+    for name, wire, kind in _LAYOUT[type(message)]:
+        value = getattr(message, name)
+        obj[wire] = value if kind in ("id", "int", "rid") else _to_json(kind, value)
+    data = _ENCODER.encode(obj).encode()
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise MalformedMessage(f"{message.TAG} message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    return data
+
+
+def _reject_constant(name: str) -> Any:
+    raise MalformedMessage(f"non-finite number {name} in message")
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        raise MalformedMessage("duplicate key in message")
+    return obj
+
+
+def _id(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not 0 < len(value) <= MAX_ID_CHARS or not value.isprintable():
+        raise MalformedMessage(f"{where}: expected an id (1..{MAX_ID_CHARS} printable characters), got {value!r}")
+    return value
+
+
+def _int(value: Any, where: str) -> int:
+    if type(value) is not int or not 0 <= value <= MAX_INT:
+        raise MalformedMessage(f"{where}: expected an integer in 0..2^53-1, got {value!r}")
+    return value
+
+
+def _rid(value: Any, where: str) -> str:
+    rid = _id(value, where)
+    owner, sep, seq = rid.rpartition("#")
+    if not sep or not owner or not seq.isdigit() or not seq.isascii() or (len(seq) > 1 and seq[0] == "0"):
+        raise MalformedMessage(f"{where}: request id {rid!r} is not '<courier>#<seq>'")
+    return rid
+
+
+def _areas(value: Any, where: str) -> frozenset[str]:
+    if not isinstance(value, list) or len(value) > MAX_AREAS:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_AREAS} area ids")
+    areas = frozenset(_id(a, where) for a in value)
+    if len(areas) != len(value):
+        raise MalformedMessage(f"{where}: repeated area id")
+    return areas
+
+
+def _path(value: Any, where: str) -> tuple[Blocker, ...]:
+    if not isinstance(value, list) or len(value) > MAX_PATH:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [courier, rid, ts] entries")
+    out = []
+    for item in value:
+        if not isinstance(item, list) or len(item) != 3:
+            raise MalformedMessage(f"{where}: entry {item!r} is not [courier, rid, ts]")
+        courier, rid, ts = _id(item[0], where), _rid(item[1], where), _int(item[2], where)
+        if request_owner(rid) != courier:
+            raise MalformedMessage(f"{where}: request {rid!r} does not belong to {courier!r}")
+        out.append(Blocker(courier, rid, ts))
+    return tuple(out)
+
+
+_PARSE = {"id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path}
+_DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
+_EXPECTED_KEYS = {cls: frozenset({"v", "t", *(wire for _, wire, _ in layout)}) for cls, layout in _LAYOUT.items()}
+_PARSERS = {
+    cls: tuple((name, wire, _PARSE[kind], f"{cls.TAG}.{name}") for name, wire, kind in layout)
+    for cls, layout in _LAYOUT.items()
+}
+_OWN_RID = (Relinquish, Held, Release)  # messages about the sender's own request
+
+
+def decode(data: bytes, sender: str | None = None) -> Message:
+    """Parse one wire message; ``sender`` (the transport-level sender, if known) must match its ``s`` field."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise MalformedMessage(f"expected bytes, got {type(data).__name__}")
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise MalformedMessage(f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        text = bytes(data).decode("utf-8")
+        obj = _DECODER.decode(text)
+    except MalformedMessage:
+        raise
+    except (UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise MalformedMessage(f"not UTF-8 JSON: {error}") from None
+    if not isinstance(obj, dict):
+        raise MalformedMessage("message is not a JSON object")
+    version = obj.get("v")
+    if type(version) is not int or version != VERSION:
+        raise MalformedMessage(f"unknown protocol version {version!r} (this node speaks {VERSION})")
+    tag = obj.get("t")
+    cls = _BY_TAG.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        raise MalformedMessage(f"unknown message type {tag!r}")
+    expected = _EXPECTED_KEYS[cls]
+    if obj.keys() != expected:
+        extra, missing = sorted(set(obj) - expected), sorted(expected - set(obj))
+        raise MalformedMessage(f"{tag} message: unexpected keys {extra}, missing keys {missing}")
+    message = cls(**{name: parse(obj[wire], where) for name, wire, parse, where in _PARSERS[cls]})
+    if sender is not None and message.sender != sender:
+        raise MalformedMessage(f"{tag} message claims sender {message.sender!r} but came from {sender!r}")
+    if isinstance(message, _OWN_RID) and request_owner(message.rid) != message.sender:  # type: ignore[attr-defined]
+        raise MalformedMessage(f"{tag} message from {message.sender!r} about another courier's request")
+    if isinstance(message, Probe) and (not message.path or message.path[0].courier != message.initiator):
+        raise MalformedMessage("probe path does not start at its initiator")
+    if isinstance(message, Probe) and sender is not None and request_owner(message.via) == sender:
+        raise MalformedMessage("probe sent about the sender's own request")
+    return message

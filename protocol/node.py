@@ -1,0 +1,950 @@
+"""`ReservationNode`: the sans-I/O reservation state machine of one agent, both requester and voter.
+
+Events come in (`request`, `release`, `withdraw`, `receive`, `tick`, `peer_liveliness`, `force_release`), each with
+the current time; outputs come out (`Send` for the transport, `Granted`/`Refused`/`Released`/`Deadlock` for the
+agents layer). The node never does I/O itself except through its `Store`, whose batch for an event is committed
+before the event's outputs are returned, so no message ever depends on unpersisted state.
+
+Protocol (see ``docs/protocol.md``): a request is broadcast to every roster voter and holds its areas once a strict
+majority granted it. A voter never holds two grants of different couriers with conflicting areas, keeps a grant until
+the requester releases or relinquishes that numbered vote, and persists grants before replying. Contention: a voter
+asks a younger, not-yet-held grant to yield (`Inquire`) on behalf of an older waiting request; the requester gives the
+vote back (`Relinquish`) and never counts that vote number again. Priority is the request's age ``(ts, courier)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter, deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from minifab.protocol.conflicts import ConflictRelation
+from minifab.protocol.errors import ProtocolError
+from minifab.protocol.messages import (
+    MAX_AREAS,
+    MAX_PATH,
+    Blocker,
+    ForceAck,
+    ForceRelease,
+    Grant,
+    Held,
+    Inquire,
+    MalformedMessage,
+    Message,
+    Probe,
+    Queued,
+    Release,
+    ReleaseAck,
+    Relinquish,
+    Request,
+    decode,
+    encode,
+    request_id,
+    request_owner,
+)
+from minifab.protocol.store import Batch, Store
+
+log = logging.getLogger(__name__)
+
+
+# ----------------------------------------------------------------------------------------------------------- outputs
+@dataclass(frozen=True)
+class Send:
+    """Hand ``data`` to the transport for peer ``to`` (``None``: broadcast to every roster peer but this node)."""
+
+    to: str | None
+    data: bytes
+
+
+@dataclass(frozen=True)
+class Granted:
+    """The courier now holds ``areas`` (a strict majority of voters granted request ``request_id``)."""
+
+    request_id: str
+    areas: frozenset[str]
+
+
+@dataclass(frozen=True)
+class Refused:
+    """Request ``request_id`` will never be granted: ``reason`` says why (invalid, withdrawn, restarted, forced)."""
+
+    request_id: str
+    areas: frozenset[str]
+    reason: str
+
+
+@dataclass(frozen=True)
+class Released:
+    """The courier no longer holds ``areas``."""
+
+    areas: frozenset[str]
+
+
+@dataclass(frozen=True)
+class Deadlock:
+    """A cycle of couriers each waiting for the next; ``yielder`` (youngest request ``request_id``) should yield."""
+
+    cycle: tuple[str, ...]
+    yielder: str
+    request_id: str
+
+
+Output = Send | Granted | Refused | Released | Deadlock
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """Timing (seconds) and limits of a node."""
+
+    retransmit_after: float = 0.05  # first retransmission of an unanswered message
+    max_backoff: float = 1.0  # retransmission interval doubles up to this
+    requery_after: float = 0.25  # re-ask a voter that queued us (its later grant may have been lost)
+    deadlock_after: float = 0.5  # a request waiting this long starts deadlock probes, repeated at this period
+    max_areas: int = MAX_AREAS  # areas in one request
+
+
+# ------------------------------------------------------------------------------------------------------ inner state
+@dataclass
+class _Own:
+    """One of this node's requests: pending → held → done (all areas released or withdrawn, acks outstanding)."""
+
+    rid: str
+    seq: int
+    ts: int
+    areas: frozenset[str]
+    state: str  # "pending" | "held" | "done"
+    keep: frozenset[str]
+    created: float
+    votes: dict[str, int] = field(default_factory=dict)  # voter -> counted grant number
+    relinquished: dict[str, int] = field(default_factory=dict)  # voter -> highest grant number given back
+    queued: dict[str, tuple[Blocker, ...]] = field(default_factory=dict)  # voter -> blockers it reported
+    due: dict[str, float] = field(default_factory=dict)  # peer -> next (re)transmission
+    backoff: dict[str, float] = field(default_factory=dict)
+    release_out: bool = False  # a Release(keep) is not yet acknowledged by every peer
+    acked: set[str] = field(default_factory=set)
+    probe_at: float = 0.0
+    deadlock_at: float = float("-inf")
+
+    def record(self) -> dict[str, Any]:
+        return {
+            "seq": self.seq,
+            "ts": self.ts,
+            "areas": sorted(self.areas),
+            "state": self.state,
+            "keep": sorted(self.keep),
+        }
+
+    def blocking_couriers(self, me: str) -> set[str]:
+        return {b.courier for b in self.blocking(me)}
+
+    def blocking(self, me: str) -> set[Blocker]:
+        """Other couriers' requests this one waits for, as the voters that have not granted it reported them."""
+        return {b for v, bs in self.queued.items() if v not in self.votes for b in bs if b.courier != me}
+
+
+@dataclass
+class _Ballot:
+    """A request as one voter sees it: waiting (``grant is None``) or granted with vote number ``grant``."""
+
+    rid: str
+    requester: str
+    inc: int
+    seq: int
+    ts: int
+    areas: frozenset[str]
+    grant: int | None = None
+    held: bool = False  # the requester told us it holds (so inquiring is pointless)
+    inquire_at: float | None = None
+    inquire_backoff: float = 0.0
+
+    @property
+    def priority(self) -> tuple[int, str]:
+        return (self.ts, self.requester)
+
+    def record(self) -> dict[str, Any]:
+        return {
+            "requester": self.requester,
+            "inc": self.inc,
+            "seq": self.seq,
+            "ts": self.ts,
+            "areas": sorted(self.areas),
+            "grant": self.grant,
+        }
+
+
+@dataclass
+class _Force:
+    courier: str
+    acked: set[str] = field(default_factory=set)
+    due: dict[str, float] = field(default_factory=dict)
+    backoff: dict[str, float] = field(default_factory=dict)
+
+
+def _seq_of(rid: str) -> int:
+    return int(rid.rpartition("#")[2])
+
+
+# ------------------------------------------------------------------------------------------------------------- node
+class ReservationNode:
+    """The reservation state machine of agent ``node_id`` among ``roster`` (every roster agent is a voter)."""
+
+    def __init__(
+        self,
+        node_id: str,
+        roster: Sequence[str],
+        conflicts: ConflictRelation,
+        store: Store,
+        config: NodeConfig = NodeConfig(),
+    ) -> None:
+        roster_list = list(roster)
+        if len(set(roster_list)) != len(roster_list):
+            raise ProtocolError(f"roster {roster_list!r}: a node id appears twice")
+        if node_id not in roster_list:
+            raise ProtocolError(f"node {node_id!r} is not in the roster {roster_list!r}: every node is a voter")
+        for peer in roster_list:
+            if not isinstance(peer, str) or not peer or "#" in peer or len(peer) > 64 or not peer.isprintable():
+                raise ProtocolError(f"roster id {peer!r}: a node id is 1..64 printable characters without '#'")
+        self.node_id = node_id
+        self.roster: tuple[str, ...] = tuple(sorted(roster_list))
+        self.peers: tuple[str, ...] = tuple(p for p in self.roster if p != node_id)
+        self.quorum = len(self.roster) // 2 + 1
+        self.conflicts = conflicts
+        self.store = store
+        self.config = config
+        self.counters: Counter[str] = Counter()
+        self.alive: dict[str, bool] = {}
+        self._started = False
+        self._broken = ""
+        self._held: frozenset[str] | None = frozenset()
+        # durable counters
+        self._incarnation = 0
+        self._next_seq = 0
+        self._next_grant = 0
+        self._clock = 0
+        # requester side
+        self._own: dict[str, _Own] = {}
+        self._forces: dict[str, _Force] = {}
+        self._force_count = 0
+        self._probes_forwarded: dict[tuple[str, str], float] = {}
+        # voter side
+        self._grants: dict[str, _Ballot] = {}
+        self._waiting: dict[str, _Ballot] = {}
+        self._tombs: dict[str, set[int]] = {}
+        self._low_water: dict[str, int] = {}
+        self._forced: dict[str, int] = {}
+        self._max_inc: dict[str, int] = {}
+        # per-event scratch
+        self._out: list[Output] = []
+        self._batch = Batch()
+        self._local: deque[Message] = deque()
+        self._now = 0.0
+
+    # ------------------------------------------------------------------------------------------------ public API
+    @property
+    def held(self) -> frozenset[str]:
+        """Areas this courier holds now (granted, not yet released)."""
+        if self._held is None:
+            self._held = frozenset().union(*(o.keep for o in self._own.values() if o.state == "held"))
+        return self._held
+
+    @property
+    def incarnation(self) -> int:
+        return self._incarnation
+
+    def pending_requests(self) -> dict[str, frozenset[str]]:
+        """This courier's requests still waiting for a majority: request id → areas."""
+        return {o.rid: o.areas for o in self._own.values() if o.state == "pending"}
+
+    def voter_grants(self) -> dict[str, tuple[str, frozenset[str]]]:
+        """The grants this voter holds: request id → (courier, areas)."""
+        return {rid: (b.requester, b.areas) for rid, b in self._grants.items()}
+
+    def start(self, now: float) -> list[Output]:
+        """(Re)start: load persisted state, withdraw requests that were pending, resume unfinished releases."""
+        if self._started:
+            raise ProtocolError(f"node {self.node_id!r} is already started")
+        state = self.store.load()
+        self._started = True
+
+        def run() -> None:
+            meta = state.meta
+            self._incarnation = meta.get("incarnation", 0) + 1
+            self._next_seq = meta.get("next_seq", 0)
+            self._next_grant = meta.get("next_grant", 0)
+            self._clock = meta.get("lamport", 0)
+            self._batch.set_meta("incarnation", self._incarnation)
+            for rid, rec in state.grants.items():
+                self._grants[rid] = _Ballot(
+                    rid, rec["requester"], rec["inc"], rec["seq"], rec["ts"], frozenset(rec["areas"]), rec["grant"]
+                )
+                self._next_grant = max(self._next_grant, rec["grant"] + 1)
+                self._max_inc[rec["requester"]] = max(self._max_inc.get(rec["requester"], 0), rec["inc"])
+            for ballot in sorted(self._grants.values(), key=lambda b: b.priority):
+                # Reconcile: the requester counts it if still pending, frees it if long finished.
+                self._send(ballot.requester, Grant(self.node_id, self._clock, ballot.rid, ballot.grant or 0))
+            for op, courier in state.forces.items():
+                force = _Force(courier)
+                for peer in self.peers:
+                    force.due[peer] = now
+                    force.backoff[peer] = self.config.retransmit_after
+                self._forces[op] = force
+            self._tombs = {r: set(s) for r, s in state.tombstones.items()}
+            self._low_water = dict(state.low_water)
+            self._forced = dict(state.forced)
+            for rid, rec in sorted(state.own.items(), key=lambda kv: kv[1]["seq"]):
+                own = _Own(
+                    rid, rec["seq"], rec["ts"], frozenset(rec["areas"]), rec["state"], frozenset(rec["keep"]), now
+                )
+                self._next_seq = max(self._next_seq, own.seq + 1)
+                self._clock = max(self._clock, own.ts)
+                self._own[rid] = own
+                if own.state == "pending":
+                    self._out.append(Refused(rid, own.areas, "restarted before the grant; request again"))
+                    self.counters["refused"] += 1
+                    self._begin_release(own, frozenset(), now)
+                elif own.state == "done" or own.keep != own.areas:
+                    self._begin_release(own, own.keep, now)
+
+        return self._event(now, run)
+
+    def request(self, areas: Iterable[str], now: float) -> tuple[str, list[Output]]:
+        """Ask for ``areas``; returns the request id. A `Granted` or `Refused` output follows, now or later."""
+        self._require_started()
+        wanted = frozenset(areas)
+        seq = self._next_seq
+        rid = request_id(self.node_id, seq)
+
+        def run() -> None:
+            self._next_seq += 1
+            self._batch.set_meta("next_seq", self._next_seq)
+            reason = self._invalid_request(wanted)
+            if reason:
+                self.counters["refused"] += 1
+                self._out.append(Refused(rid, wanted, reason))
+                return
+            self._clock += 1
+            own = _Own(rid, seq, self._clock, wanted, "pending", wanted, now)
+            own.probe_at = now + self.config.deadlock_after
+            self._own[rid] = own
+            self._batch.put_own(rid, own.record())
+            self.counters["requests"] += 1
+            self._broadcast(self._request_message(own))
+            for peer in self.peers:
+                own.backoff[peer] = self.config.retransmit_after
+                own.due[peer] = now + self.config.retransmit_after
+
+        return rid, self._event(now, run)
+
+    def release(self, areas: Iterable[str], now: float) -> list[Output]:
+        """Give up ``areas`` (the courier is out of them); areas not held are ignored."""
+        self._require_started()
+        gone = frozenset(areas)
+
+        def run() -> None:
+            before = frozenset().union(*(o.keep for o in self._own.values() if o.state == "held"))
+            for own in list(self._own.values()):
+                if own.state == "held" and not own.keep.isdisjoint(gone):
+                    self._begin_release(own, own.keep - gone, now)
+            self._held = None
+            released = before - self.held
+            if released:
+                self._out.append(Released(released))
+
+        return self._event(now, run)
+
+    def withdraw(self, request_id: str, now: float) -> list[Output]:
+        """Abandon a pending request (e.g. to resolve a deadlock): `Refused(..., "withdrawn")`. Held ones: no-op."""
+        self._require_started()
+
+        def run() -> None:
+            own = self._own.get(request_id)
+            if own is None or own.state != "pending":
+                return
+            self.counters["withdrawn"] += 1
+            self.counters["refused"] += 1
+            self._out.append(Refused(request_id, own.areas, "withdrawn"))
+            self._begin_release(own, frozenset(), now)
+
+        return self._event(now, run)
+
+    def receive(self, data: bytes, sender: str, now: float) -> list[Output]:
+        """Handle bytes from peer ``sender``; malformed or forged-looking input is counted, logged and dropped."""
+        self._require_started()
+        self.counters["received"] += 1
+        if sender not in self.peers:
+            self.counters["unknown_sender"] += 1
+            log.warning("%s: dropped a message from %r, not a roster peer", self.node_id, sender)
+            return []
+        try:
+            message = decode(data, sender=sender)
+        except MalformedMessage as error:
+            self.counters["malformed"] += 1
+            log.warning("%s: dropped a malformed message from %r: %s", self.node_id, sender, error)
+            return []
+        self.counters[f"received_{message.TAG}"] += 1
+        return self._event(now, lambda: self._dispatch(message, now))
+
+    def tick(self, now: float) -> list[Output]:
+        """Do the work due by ``now``: retransmissions, inquiries, deadlock probes."""
+        self._require_started()
+        return self._event(now, lambda: self._tick(now))
+
+    def next_deadline(self) -> float | None:
+        """When `tick` next has work (``None``: nothing scheduled)."""
+        times: list[float] = []
+        removed = self._removed()
+        for own in self._own.values():
+            if own.state == "pending":
+                times.extend(t for p, t in own.due.items() if p not in own.votes and p not in removed)
+                if own.blocking_couriers(self.node_id):
+                    times.append(own.probe_at)
+            elif own.release_out:
+                times.extend(t for p, t in own.due.items() if p not in own.acked and p not in removed)
+        for force in self._forces.values():
+            times.extend(
+                t for p, t in force.due.items() if p not in force.acked and (p not in removed or p == force.courier)
+            )
+        times.extend(b.inquire_at for b in self._grants.values() if b.inquire_at is not None)
+        return min(times) if times else None
+
+    def peer_liveliness(self, peer: str, alive: bool, now: float) -> list[Output]:
+        """Membership news (telemetry and faster retransmission only; never used for safety)."""
+        self._require_started()
+        if peer not in self.peers:
+            return []
+        was = self.alive.get(peer)
+        self.alive[peer] = alive
+        if alive and was is False:
+            for own in self._own.values():
+                if peer in own.due:
+                    own.due[peer] = now
+                    own.backoff[peer] = self.config.retransmit_after
+            for force in self._forces.values():
+                if peer in force.due:
+                    force.due[peer] = now
+        return self.tick(now)
+
+    def force_release(self, courier: str, now: float) -> list[Output]:
+        """Operator: drop every grant and request of ``courier`` everywhere (only after removing it physically)."""
+        self._require_started()
+        if courier not in self.roster:
+            raise ProtocolError(f"force-release: courier {courier!r} is not in the roster {list(self.roster)}")
+
+        def run() -> None:
+            self._force_count += 1
+            op = f"{self.node_id}.{self._incarnation}.{self._force_count}"
+            log.warning("%s: operator force-release of courier %r (op %s)", self.node_id, courier, op)
+            force = _Force(courier)
+            for peer in self.peers:
+                force.due[peer] = now + self.config.retransmit_after
+                force.backoff[peer] = self.config.retransmit_after
+            self._forces[op] = force
+            self._batch.put_force(op, courier)
+            self.counters["force_releases"] += 1
+            self._broadcast(ForceRelease(self.node_id, self._clock, courier, op))
+
+        return self._event(now, run)
+
+    def snapshot(self) -> dict[str, Any]:
+        """A JSON-able view: what this courier holds and waits for, and what this voter granted."""
+        return {
+            "node": self.node_id,
+            "incarnation": self._incarnation,
+            "held": sorted(self.held),
+            "holdings": [
+                {"request_id": o.rid, "areas": sorted(o.keep)} for o in self._own.values() if o.state == "held"
+            ],
+            "waiting": [
+                {
+                    "request_id": o.rid,
+                    "areas": sorted(o.areas),
+                    "ts": o.ts,
+                    "since": o.created,
+                    "votes": sorted(o.votes),
+                    "blocked_by": sorted(o.blocking_couriers(self.node_id)),
+                }
+                for o in self._own.values()
+                if o.state == "pending"
+            ],
+            "releasing": sorted(o.rid for o in self._own.values() if o.release_out),
+            "voter_grants": [
+                {"request_id": b.rid, "courier": b.requester, "areas": sorted(b.areas), "grant": b.grant}
+                for b in sorted(self._grants.values(), key=lambda b: b.priority)
+            ],
+            "voter_queue": [
+                {"request_id": b.rid, "courier": b.requester, "areas": sorted(b.areas)}
+                for b in sorted(self._waiting.values(), key=lambda b: b.priority)
+            ],
+            "peers_alive": dict(sorted(self.alive.items())),
+            "counters": dict(sorted(self.counters.items())),
+        }
+
+    # ------------------------------------------------------------------------------------------- event plumbing
+    def _require_started(self) -> None:
+        if self._broken:
+            raise ProtocolError(f"node {self.node_id!r} stopped after a store failure: {self._broken}")
+        if not self._started:
+            raise ProtocolError(f"node {self.node_id!r}: call start() first")
+
+    def _event(self, now: float, body: Any) -> list[Output]:
+        self._now = now
+        self._out = []
+        self._batch = Batch()
+        self._held = None
+        body()
+        while self._local:
+            self._dispatch(self._local.popleft(), now)
+        if self._batch:
+            self._batch.set_meta("lamport", self._clock)
+            try:
+                self.store.apply(self._batch)
+            except Exception as error:  # memory is ahead of disk now: never answer from it again
+                self._broken = str(error) or type(error).__name__
+                self._out = []
+                raise
+
+        out, self._out = self._out, []
+        self._held = None
+        return out
+
+    def _send(self, to: str, message: Message) -> None:
+        if to == self.node_id:
+            self._local.append(message)
+            return
+        self._out.append(Send(to, encode(message)))
+        self.counters["sent"] += 1
+        self.counters[f"sent_{message.TAG}"] += 1
+
+    def _broadcast(self, message: Message) -> None:
+        self._local.append(message)
+        if self.peers:
+            self._out.append(Send(None, encode(message)))
+            self.counters["sent"] += len(self.peers)
+            self.counters[f"sent_{message.TAG}"] += len(self.peers)
+
+    def _removed(self) -> set[str]:
+        """Couriers force-released by an operator and not heard of since in a new incarnation."""
+        return {c for c, inc in self._forced.items() if self._max_inc.get(c, 0) <= inc}
+
+    def _required_acks(self) -> set[str]:
+        return set(self.peers) - self._removed()
+
+    def _force_required(self, force: _Force) -> set[str]:
+        """Who must acknowledge a force-release: every peer still in service, and the removed courier itself (so
+        that it learns, whenever it restarts, that its areas were taken away)."""
+        return self._required_acks() | ({force.courier} & set(self.peers))
+
+    def _note_incarnation(self, requester: str, inc: int) -> None:
+        if inc > self._max_inc.get(requester, 0):
+            self._max_inc[requester] = inc
+
+    def _low_water_mark(self) -> int:
+        return min((o.seq for o in self._own.values()), default=self._next_seq)
+
+    def _request_message(self, own: _Own) -> Request:
+        return Request(self.node_id, self._clock, self._incarnation, own.seq, own.ts, own.areas, self._low_water_mark())
+
+    def _release_message(self, own: _Own) -> Release:
+        return Release(self.node_id, self._clock, self._incarnation, own.rid, own.keep, self._low_water_mark())
+
+    def _invalid_request(self, wanted: frozenset[str]) -> str:
+        if not wanted:
+            return "empty request: name at least one area"
+        if len(wanted) > self.config.max_areas:
+            return f"request names {len(wanted)} areas, more than the limit {self.config.max_areas}"
+        for area in sorted(wanted):
+            if not isinstance(area, str) or area not in self.conflicts:
+                return f"unknown area {area!r}: not in the conflict relation"
+        return ""
+
+    def _dispatch(self, message: Message, now: float) -> None:
+        self._clock = max(self._clock, message.lc) + 1
+        handler = _HANDLERS[type(message)]
+        handler(self, message, now)
+
+    def _ignore(self, why: str) -> None:
+        self.counters["ignored"] += 1
+        self.counters[f"ignored_{why}"] += 1
+
+    # ------------------------------------------------------------------------------------------- requester side
+    def _begin_release(self, own: _Own, keep: frozenset[str], now: float) -> None:
+        own.keep = keep
+        own.state = own.state if keep else "done"
+        own.release_out = True
+        own.acked = set()
+        own.votes.clear()
+        own.queued.clear()
+        self._batch.put_own(own.rid, own.record())
+        for peer in self.peers:
+            own.backoff[peer] = self.config.retransmit_after
+            own.due[peer] = now + self.config.retransmit_after
+        self._broadcast(self._release_message(own))
+        if not self.peers:
+            self._release_acked(own)
+
+    def _release_acked(self, own: _Own) -> None:
+        own.release_out = False
+        own.due.clear()
+        if own.state == "done":
+            del self._own[own.rid]
+            self._batch.delete_own(own.rid)
+
+    def _own_request(self, rid: str) -> _Own | None:
+        if request_owner(rid) != self.node_id:
+            self._ignore("not_mine")
+            return None
+        return self._own.get(rid)
+
+    def _on_grant(self, msg: Grant, now: float) -> None:
+        own = self._own_request(msg.rid)
+        voter = msg.sender
+        if own is None and request_owner(msg.rid) == self.node_id and _seq_of(msg.rid) < self._next_seq:
+            # A vote for a request finished long ago (a voter restored it, or a late duplicate): free it.
+            self.counters["stale_grants"] += 1
+            self._send(voter, Release(self.node_id, self._clock, self._incarnation, msg.rid, frozenset(), 0))
+            return
+        if own is not None and own.release_out and voter not in own.acked:
+            self._send(voter, self._release_message(own))  # the voter missed our release: repeat it now
+            return
+        if own is None or own.state != "pending":
+            return
+        if msg.grant <= own.relinquished.get(voter, -1):
+            self._send(voter, Relinquish(self.node_id, self._clock, self._incarnation, own.rid, msg.grant))
+            return
+        own.votes[voter] = max(msg.grant, own.votes.get(voter, -1))
+        own.queued.pop(voter, None)
+        if len(own.votes) >= self.quorum:
+            own.state = "held"
+            own.due.clear()
+            own.queued.clear()
+            self._batch.put_own(own.rid, own.record())
+            self.counters["granted"] += 1
+            self._out.append(Granted(own.rid, own.areas))
+
+    def _on_queued(self, msg: Queued, now: float) -> None:
+        own = self._own_request(msg.rid)
+        voter = msg.sender
+        if own is None or own.state != "pending" or voter in own.votes:
+            return
+        own.queued[voter] = msg.blockers
+        if voter != self.node_id:
+            own.due[voter] = max(own.due.get(voter, now), now + self.config.requery_after)
+
+    def _on_inquire(self, msg: Inquire, now: float) -> None:
+        own = self._own_request(msg.rid)
+        voter = msg.sender
+        if own is None:
+            return
+        if own.state == "held":
+            self._send(voter, Held(self.node_id, self._clock, own.rid, msg.grant))
+        elif own.state == "pending" and msg.grant >= own.votes.get(voter, -1):
+            # Yield: never count this vote (or any older one of this voter) again, then give it back.
+            own.votes.pop(voter, None)
+            own.relinquished[voter] = max(msg.grant, own.relinquished.get(voter, -1))
+            self.counters["yielded"] += 1
+            self._send(voter, Relinquish(self.node_id, self._clock, self._incarnation, own.rid, msg.grant))
+            if voter != self.node_id:
+                own.backoff[voter] = self.config.retransmit_after
+                own.due[voter] = now + self.config.requery_after
+
+    def _on_release_ack(self, msg: ReleaseAck, now: float) -> None:
+        own = self._own_request(msg.rid)
+        if own is None or not own.release_out or msg.keep != own.keep:
+            return
+        own.acked.add(msg.sender)
+        if own.acked.issuperset(self._required_acks()):
+            self._release_acked(own)
+
+    def _on_probe(self, msg: Probe, now: float) -> None:
+        target = self._own.get(msg.via)
+        if target is None or target.state not in ("pending", "held"):
+            return  # the edge is stale: that request is finished
+        if msg.initiator == self.node_id:
+            first = msg.path[0]
+            own = self._own.get(first.rid)
+            if own is None or own.state != "pending" or (first.rid != msg.via and target.state != "held"):
+                return
+            if now - own.deadlock_at < self.config.deadlock_after:
+                return
+            own.deadlock_at = now
+            youngest = max(msg.path, key=lambda b: (b.ts, b.courier))
+            cycle = tuple(b.courier for b in msg.path)
+            self.counters["deadlocks"] += 1
+            log.info("%s: deadlock %s, %s should yield %s", self.node_id, cycle, youngest.courier, youngest.rid)
+            self._out.append(Deadlock(cycle, youngest.courier, youngest.rid))
+            return
+        on_path = {b.courier for b in msg.path}
+        if self.node_id in on_path or len(msg.path) >= min(len(self.roster), MAX_PATH):
+            return
+        # Edge chasing forwards each initiator's probe round once per node: at most N² probes per round.
+        key = (msg.initiator, msg.path[0].rid)
+        if now - self._probes_forwarded.get(key, float("-inf")) < self.config.deadlock_after / 2:
+            return
+        self._probes_forwarded[key] = now
+        if len(self._probes_forwarded) > 4 * len(self.roster) ** 2:
+            horizon = now - self.config.deadlock_after
+            self._probes_forwarded = {k: t for k, t in self._probes_forwarded.items() if t >= horizon}
+        # A pending target waits itself; a held one is kept until this courier's pending requests are granted.
+        waiting = [target] if target.state == "pending" else [o for o in self._own.values() if o.state == "pending"]
+        for own in waiting:
+            path = (*msg.path, Blocker(self.node_id, own.rid, own.ts))
+            self._send_probes(own, msg.initiator, path, on_path)
+
+    def _send_probes(self, own: _Own, initiator: str, path: tuple[Blocker, ...], on_path: set[str]) -> None:
+        for blocker in sorted(own.blocking(self.node_id), key=lambda b: (b.courier, b.rid)):
+            if blocker.courier == initiator or blocker.courier not in on_path:
+                self.counters["probes"] += 1
+                self._send(blocker.courier, Probe(self.node_id, self._clock, initiator, path, blocker.rid))
+
+    def _on_force_ack(self, msg: ForceAck, now: float) -> None:
+        force = self._forces.get(msg.op)
+        if force is None:
+            return
+        force.acked.add(msg.sender)
+        if force.acked.issuperset(self._force_required(force)):
+            del self._forces[msg.op]
+            self._batch.delete_force(msg.op)
+
+    def _forced_self(self, now: float) -> None:
+        """An operator removed this courier: give everything up (properly released, so no vote lingers); later
+        requests use a new incarnation, which voters accept again."""
+        self._incarnation += 1
+        self._batch.set_meta("incarnation", self._incarnation)
+        gone = frozenset().union(*(o.keep for o in self._own.values() if o.state == "held"))
+        for own in list(self._own.values()):
+            if own.state == "pending":
+                self.counters["refused"] += 1
+                self._out.append(Refused(own.rid, own.areas, "force-released by an operator"))
+            if own.state != "done" or own.keep:
+                self._begin_release(own, frozenset(), now)
+        if gone:
+            self._out.append(Released(gone))
+
+    # ----------------------------------------------------------------------------------------------- voter side
+    def _stale(self, requester: str, inc: int, seq: int) -> bool:
+        if inc <= self._forced.get(requester, -1):
+            return True
+        return seq < self._low_water.get(requester, 0) or seq in self._tombs.get(requester, ())
+
+    def _advance_low_water(self, requester: str, low: int) -> None:
+        if low <= self._low_water.get(requester, 0):
+            return
+        self._low_water[requester] = low
+        self._batch.set_low_water(requester, low)
+        tombs = self._tombs.get(requester)
+        if tombs:
+            tombs.difference_update({s for s in tombs if s < low})
+        for table in (self._grants, self._waiting):
+            for rid in [r for r, b in table.items() if b.requester == requester and b.seq < low]:
+                if table is self._grants:
+                    self._batch.delete_grant(rid)
+                del table[rid]
+
+    def _tombstone(self, requester: str, seq: int) -> None:
+        if seq in self._tombs.get(requester, ()) or seq < self._low_water.get(requester, 0):
+            return
+        self._tombs.setdefault(requester, set()).add(seq)
+        self._batch.add_tombstone(requester, seq)
+
+    def _on_request(self, msg: Request, now: float) -> None:
+        requester = msg.sender
+        self._note_incarnation(requester, msg.inc)
+        self._advance_low_water(requester, msg.lwm)
+        if self._stale(requester, msg.inc, msg.seq) or not msg.areas:
+            self._ignore("stale_request")
+            return
+        rid = msg.rid
+        granted = self._grants.get(rid)
+        if granted is not None:
+            self._send(requester, Grant(self.node_id, self._clock, rid, granted.grant or 0))
+            return
+        ballot = self._waiting.get(rid)
+        if ballot is None:
+            ballot = _Ballot(rid, requester, msg.inc, msg.seq, msg.ts, msg.areas)
+            self._waiting[rid] = ballot
+            self._schedule(now)
+            if rid in self._grants:
+                return
+        self._send(requester, Queued(self.node_id, self._clock, rid, self._blockers(ballot)))
+
+    def _on_relinquish(self, msg: Relinquish, now: float) -> None:
+        self._note_incarnation(msg.sender, msg.inc)
+        ballot = self._grants.get(msg.rid)
+        if ballot is None or ballot.grant != msg.grant:
+            return
+        del self._grants[msg.rid]
+        self._batch.delete_grant(msg.rid)
+        ballot.grant = None
+        ballot.held = False
+        ballot.inquire_at = None
+        self._waiting[msg.rid] = ballot
+        self.counters["relinquished"] += 1
+        self._schedule(now)
+
+    def _on_held(self, msg: Held, now: float) -> None:
+        ballot = self._grants.get(msg.rid)
+        if ballot is not None and ballot.grant == msg.grant:
+            ballot.held = True
+            ballot.inquire_at = None
+
+    def _on_release(self, msg: Release, now: float) -> None:
+        requester = msg.sender
+        self._note_incarnation(requester, msg.inc)
+        self._advance_low_water(requester, msg.lwm)
+        seq = _seq_of(msg.rid)
+        ballot = self._grants.get(msg.rid) or self._waiting.get(msg.rid)
+        if ballot is not None:
+            remaining = ballot.areas & msg.keep
+            if remaining:
+                ballot.areas = remaining
+                if ballot.grant is not None:
+                    self._batch.put_grant(ballot.rid, ballot.record())
+            else:
+                if ballot.grant is not None:
+                    del self._grants[msg.rid]
+                    self._batch.delete_grant(msg.rid)
+                else:
+                    del self._waiting[msg.rid]
+                self._tombstone(requester, seq)
+        elif not msg.keep:
+            self._tombstone(requester, seq)
+        self._send(requester, ReleaseAck(self.node_id, self._clock, msg.rid, msg.keep))
+        self._schedule(now)
+
+    def _on_force(self, msg: ForceRelease, now: float) -> None:
+        courier = msg.courier
+        forced = self._max_inc.get(courier, 0)
+        for table in (self._grants, self._waiting):
+            for rid in [r for r, b in table.items() if b.requester == courier]:
+                forced = max(forced, table[rid].inc)
+                if table is self._grants:
+                    self._batch.delete_grant(rid)
+                del table[rid]
+        if courier == self.node_id:
+            forced = max(forced, self._incarnation)
+            self._forced_self(now)
+        if forced > self._forced.get(courier, -1):
+            self._forced[courier] = forced
+            self._batch.set_forced(courier, forced)
+        if msg.sender != self.node_id:
+            self._send(msg.sender, ForceAck(self.node_id, self._clock, courier, msg.op))
+        required = self._required_acks()
+        for own in list(self._own.values()):
+            if own.release_out and own.acked.issuperset(required):
+                self._release_acked(own)
+        for op in [op for op, f in self._forces.items() if f.acked.issuperset(self._force_required(f))]:
+            del self._forces[op]
+            self._batch.delete_force(op)
+        self._schedule(now)
+
+    def _conflicting(self, ballot: _Ballot, others: Iterable[_Ballot]) -> list[_Ballot]:
+        return [
+            o for o in others if o.requester != ballot.requester and self.conflicts.sets_conflict(o.areas, ballot.areas)
+        ]
+
+    def _blockers(self, ballot: _Ballot) -> tuple[Blocker, ...]:
+        """What ``ballot`` really waits for here: conflicting grants that will not yield to it (older, or known to
+        be held) and older conflicting waiting requests. Younger unheld grants yield on inquiry, so they are left
+        out (they would only make deadlock probes see cycles that the protocol resolves by itself)."""
+        older = [w for w in self._waiting.values() if w.priority < ballot.priority]
+        hard = [g for g in self._grants.values() if g.held or g.priority < ballot.priority]
+        found = self._conflicting(ballot, hard) + self._conflicting(ballot, older)
+        return tuple(Blocker(b.requester, b.rid, b.ts) for b in found[:MAX_PATH])
+
+    def _schedule(self, now: float) -> None:
+        """Grant every waiting request, oldest first, that conflicts with no grant and no older waiting request;
+        then ask younger, not-held grants standing in an older request's way to yield."""
+        still_waiting: list[_Ballot] = []
+        for ballot in sorted(self._waiting.values(), key=lambda b: b.priority):
+            if self._conflicting(ballot, self._grants.values()) or self._conflicting(ballot, still_waiting):
+                still_waiting.append(ballot)
+                continue
+            del self._waiting[ballot.rid]
+            ballot.grant = self._next_grant
+            self._next_grant += 1
+            self._grants[ballot.rid] = ballot
+            self._batch.set_meta("next_grant", self._next_grant)
+            self._batch.put_grant(ballot.rid, ballot.record())
+            self.counters["votes_granted"] += 1
+            self._send(ballot.requester, Grant(self.node_id, self._clock, ballot.rid, ballot.grant))
+        wanted: set[str] = set()
+        for index, ballot in enumerate(still_waiting):
+            if self._conflicting(ballot, still_waiting[:index]):
+                continue  # an older waiting request goes first
+            in_way = self._conflicting(ballot, self._grants.values())
+            if in_way and all(g.priority > ballot.priority and not g.held for g in in_way):
+                wanted.update(g.rid for g in in_way)
+        for grant in self._grants.values():
+            if grant.rid not in wanted:
+                grant.inquire_at = None
+                continue
+            if grant.inquire_at is None:
+                grant.inquire_at = now
+                grant.inquire_backoff = self.config.retransmit_after
+            if grant.inquire_at <= now:
+                self.counters["inquiries"] += 1
+                self._send(grant.requester, Inquire(self.node_id, self._clock, grant.rid, grant.grant or 0))
+                grant.inquire_at = now + grant.inquire_backoff
+                grant.inquire_backoff = min(2 * grant.inquire_backoff, self.config.max_backoff)
+
+    # ------------------------------------------------------------------------------------------------------ tick
+    def _next_interval(self, backoff: dict[str, float], peer: str) -> float:
+        current = backoff.get(peer, self.config.retransmit_after)
+        backoff[peer] = min(2 * current, self.config.max_backoff)
+        return current
+
+    def _tick(self, now: float) -> None:
+        cfg = self.config
+        removed = self._removed()
+        for own in list(self._own.values()):
+            if own.state == "pending":
+                for peer, due in list(own.due.items()):
+                    if peer in own.votes or peer in removed or due > now:
+                        continue
+                    self._send(peer, self._request_message(own))
+                    self.counters["retransmits"] += 1
+                    if peer in own.queued:  # it will grant unprompted when it can; re-ask ever more slowly
+                        interval = max(own.backoff.get(peer, cfg.requery_after), cfg.requery_after)
+                        own.backoff[peer] = min(2 * interval, cfg.max_backoff)
+                        own.due[peer] = now + interval
+                    else:
+                        own.due[peer] = now + self._next_interval(own.backoff, peer)
+                blockers = own.blocking_couriers(self.node_id)
+                if blockers and own.probe_at <= now:
+                    own.probe_at = now + cfg.deadlock_after
+                    if now - own.created >= cfg.deadlock_after:
+                        path = (Blocker(self.node_id, own.rid, own.ts),)
+                        self._send_probes(own, self.node_id, path, {self.node_id})
+            elif own.release_out:
+                for peer, due in list(own.due.items()):
+                    if peer in own.acked or peer in removed or due > now:
+                        continue
+                    self._send(peer, self._release_message(own))
+                    self.counters["retransmits"] += 1
+                    own.due[peer] = now + self._next_interval(own.backoff, peer)
+        for op, force in self._forces.items():
+            for peer, due in list(force.due.items()):
+                if peer in force.acked or (peer in removed and peer != force.courier) or due > now:
+                    continue
+                self._send(peer, ForceRelease(self.node_id, self._clock, force.courier, op))
+                self.counters["retransmits"] += 1
+                force.due[peer] = now + self._next_interval(force.backoff, peer)
+        if any(g.inquire_at is not None and g.inquire_at <= now for g in self._grants.values()):
+            self._schedule(now)
+
+
+_HANDLERS = {
+    Request: ReservationNode._on_request,
+    Grant: ReservationNode._on_grant,
+    Queued: ReservationNode._on_queued,
+    Inquire: ReservationNode._on_inquire,
+    Relinquish: ReservationNode._on_relinquish,
+    Held: ReservationNode._on_held,
+    Release: ReservationNode._on_release,
+    ReleaseAck: ReservationNode._on_release_ack,
+    Probe: ReservationNode._on_probe,
+    ForceRelease: ReservationNode._on_force,
+    ForceAck: ReservationNode._on_force_ack,
+}

@@ -1,0 +1,351 @@
+"""`NodeRunner`: drive one sans-I/O `ReservationNode` from an asyncio loop over a `Transport`.
+
+The runner owns time and I/O: it passes ``now`` (``time.monotonic``) into every node call, feeds received
+bytes with their transport-level sender, ticks the node at ``next_deadline()``, executes ``Send`` outputs and
+turns ``Granted``/``Refused`` into the results of `NodeRunner.acquire`. Every other output (``Released``,
+``Deadlock``, …) and peer up/down changes go to the event streams of `NodeRunner.events`. It also answers the
+introspection and operator queries of the transport (``reservations``, ``fleet``, ``force-release``).
+
+Outputs are recognised by class name (``Send``, ``Granted``, ``Refused``, ``Released``, ``Deadlock``), so the
+runner depends only on the node's documented interface, and a fake node works in tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from collections.abc import AsyncIterator, Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from minifab.protocol.errors import ProtocolError
+from minifab.protocol.keys import check_name
+from minifab.protocol.transport import Handlers, Responder, Transport
+
+log = logging.getLogger("minifab.protocol.runner")
+
+
+@dataclass(frozen=True)
+class PeerChange:
+    """A roster peer's liveliness token appeared (``alive``) or vanished: liveness information only."""
+
+    peer: str
+    alive: bool
+
+
+@dataclass(frozen=True)
+class AcquireTimedOut:
+    """`NodeRunner.acquire` gave up after its timeout; the request was withdrawn from the node."""
+
+    request_id: Any
+    areas: tuple[str, ...]
+    reason: str = "timeout"
+
+
+@dataclass(frozen=True)
+class ForceReleased:
+    """An operator force-released ``courier``'s areas at this node."""
+
+    courier: str
+    outputs: int
+
+
+@dataclass
+class RunnerStats:
+    node_errors: int = 0
+    ticks: int = 0
+    grants: int = 0
+    refusals: int = 0
+    deadlocks: int = 0
+    sent: int = 0
+    received: int = 0
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+def to_jsonable(value: Any) -> Any:
+    """Snapshots may hold sets, tuples and dataclasses; JSON wants lists and dicts."""
+    if isinstance(value, dict):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, set | frozenset):
+        return sorted((to_jsonable(v) for v in value), key=repr)
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    if hasattr(value, "__dataclass_fields__"):
+        return {k: to_jsonable(getattr(value, k)) for k in value.__dataclass_fields__}
+    if isinstance(value, str | int | float | bool) or value is None:
+        return value
+    return str(value)
+
+
+class NodeRunner:
+    """An asyncio driver of one node; all methods run on the loop thread."""
+
+    def __init__(
+        self,
+        node: Any,
+        transport: Transport,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        on_output: Callable[[Any], None] | None = None,
+    ) -> None:
+        self.node = node
+        self.transport = transport
+        self.clock = clock
+        self.on_output = on_output
+        self.stats = RunnerStats()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at: float | None = None
+        self._waiting: dict[Any, asyncio.Future[Any]] = {}
+        self._streams: list[asyncio.Queue[Any]] = []
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._alive: set[str] = set()
+        self._reschedule_pending = False
+        self.closed = False
+
+    @property
+    def node_id(self) -> str:
+        return self.transport.node_id
+
+    @property
+    def alive_peers(self) -> frozenset[str]:
+        return frozenset(self._alive)
+
+    # ----------------------------------------------------------------------------------------- lifecycle
+    async def start(self) -> None:
+        """Open the transport, then start the node (its first outputs may already be sends)."""
+        self._loop = asyncio.get_running_loop()
+        self.transport.open(
+            self._loop, Handlers(on_message=self._on_message, on_peer=self._on_peer, on_query=self._on_query)
+        )
+        self._step(lambda now: self.node.start(now))
+
+    async def stop(self) -> None:
+        """Cancel timers and pending acquisitions, close the transport (never from inside a callback)."""
+        if self.closed:
+            return
+        self.closed = True
+        if self._timer is not None:
+            self._timer.cancel()
+        for task in list(self._tasks):
+            task.cancel()
+        for future in self._waiting.values():
+            if not future.done():
+                future.cancel()
+        self.transport.close()
+        for queue in self._streams:
+            queue.put_nowait(None)
+
+    async def __aenter__(self) -> NodeRunner:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    # ------------------------------------------------------------------------------------------- requests
+    async def acquire(self, areas: Iterable[str], timeout: float | None = None) -> Any:
+        """Request ``areas``; return the node's ``Granted`` or ``Refused`` for it, or `AcquireTimedOut`
+        (after withdrawing the request) when ``timeout`` seconds pass first."""
+        areas = tuple(areas)
+        request_id = self.submit(areas)
+        return await self.wait_for(request_id, areas, timeout)
+
+    def submit(self, areas: Sequence[str]) -> Any:
+        """Send the request now; the answer is awaited with `wait_for`."""
+        assert self._loop is not None, "runner not started"
+        now = self.clock()
+        request_id, outputs = self.node.request(tuple(areas), now)
+        self._waiting.setdefault(request_id, self._loop.create_future())
+        self._apply(outputs)
+        return request_id
+
+    async def wait_for(self, request_id: Any, areas: Sequence[str], timeout: float | None = None) -> Any:
+        future = self._waiting.get(request_id)
+        if future is None:
+            raise KeyError(f"request {request_id!r} was not submitted through this runner, or already awaited")
+        try:
+            return await asyncio.wait_for(asyncio.shield(future), timeout)
+        except TimeoutError:
+            if future.done() and not future.cancelled():
+                return future.result()  # answered at the very moment of the timeout
+            self.withdraw(request_id)
+            if future.done() and not future.cancelled() and type(future.result()).__name__ == "Granted":
+                return future.result()  # a held request cannot be withdrawn: report its grant
+            return AcquireTimedOut(request_id, tuple(areas))
+        finally:
+            self._waiting.pop(request_id, None)
+
+    def release(self, areas: Iterable[str]) -> None:
+        """Release held areas (only once physically out of them, or committed never to re-enter)."""
+        areas = tuple(areas)
+        self._step(lambda now: self.node.release(areas, now))
+
+    def withdraw(self, request_id: Any) -> None:
+        self._step(lambda now: self.node.withdraw(request_id, now))
+
+    def force_release(self, courier: str) -> int:
+        """Operator action: drop every grant this node holds for ``courier`` (logged)."""
+        log.warning("operator force-release of courier %s at node %s", courier, self.node_id)
+        outputs = list(self.node.force_release(courier, self.clock()) or [])  # ProtocolError: bad courier
+        self._apply(outputs)
+        self._publish(ForceReleased(courier, len(outputs)))
+        return len(outputs)
+
+    def snapshot(self) -> dict[str, Any]:
+        snap = to_jsonable(self.node.snapshot())
+        if not isinstance(snap, dict):
+            snap = {"snapshot": snap}
+        snap.setdefault("node", self.node_id)
+        snap["alive_peers"] = sorted(self._alive)
+        return snap
+
+    def events(self) -> AsyncIterator[Any]:
+        """A new stream of every non-``Send`` output and every `PeerChange`, from now on (ends at `stop`)."""
+        queue: asyncio.Queue[Any] = asyncio.Queue()
+        self._streams.append(queue)
+
+        async def stream() -> AsyncIterator[Any]:
+            try:
+                while (item := await queue.get()) is not None:
+                    yield item
+            finally:
+                with contextlib.suppress(ValueError):
+                    self._streams.remove(queue)
+
+        return stream()
+
+    # ------------------------------------------------------------------------------------------ internals
+    def _step(self, call: Callable[[float], Any]) -> list[Any]:
+        """Run one node call with the current time, apply its outputs, reschedule the tick."""
+        if self.closed:
+            return []
+        try:
+            result = call(self.clock())
+        except Exception:
+            self.stats.node_errors += 1
+            log.exception("node %s raised; input dropped", self.node_id)
+            result = []
+        outputs = list(result or [])
+        self._apply(outputs)
+        return outputs
+
+    def _apply(self, outputs: Iterable[Any]) -> None:
+        for output in outputs:
+            kind = type(output).__name__
+            if kind == "Send":
+                self.stats.sent += 1
+                try:
+                    self.transport.send(output.to, output.data)
+                except Exception:
+                    log.exception("send to %s failed; the protocol retransmits", output.to)
+                continue
+            if kind in ("Granted", "Refused"):
+                if kind == "Granted":
+                    self.stats.grants += 1
+                else:
+                    self.stats.refusals += 1
+                future = self._waiting.get(output.request_id)
+                if future is not None and not future.done():
+                    future.set_result(output)
+            elif kind == "Deadlock":
+                self.stats.deadlocks += 1
+            self._publish(output)
+        self._reschedule()
+
+    def _publish(self, event: Any) -> None:
+        if self.on_output is not None:
+            try:
+                self.on_output(event)
+            except Exception:
+                log.exception("output hook failed")
+        for queue in self._streams:
+            queue.put_nowait(event)
+
+    def _reschedule(self) -> None:
+        """Coalesced: the tick timer is recomputed once per loop iteration, not once per message."""
+        if self._reschedule_pending or self.closed or self._loop is None:
+            return
+        self._reschedule_pending = True
+        self._loop.call_soon(self._reschedule_now)
+
+    def _reschedule_now(self) -> None:
+        self._reschedule_pending = False
+        if self.closed or self._loop is None:
+            return
+        deadline = self.node.next_deadline()
+        if deadline == self._timer_at and self._timer is not None:
+            return
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._timer_at = deadline
+        if deadline is not None:
+            delay = max(0.0, deadline - self.clock())
+            self._timer = self._loop.call_later(delay, self._on_timer)
+
+    def _on_timer(self) -> None:
+        self._timer = None
+        self._timer_at = None
+        self.stats.ticks += 1
+        self._step(lambda now: self.node.tick(now))
+
+    def _on_message(self, data: bytes, sender: str) -> None:
+        self.stats.received += 1
+        self._step(lambda now: self.node.receive(data, sender, now))
+
+    def _on_peer(self, peer: str, alive: bool) -> None:
+        if alive:
+            self._alive.add(peer)
+        else:
+            self._alive.discard(peer)
+        if hasattr(self.node, "peer_liveliness"):
+            self._step(lambda now: self.node.peer_liveliness(peer, alive, now))
+        self._publish(PeerChange(peer, alive))
+
+    def _on_query(self, kind: str, subject: str, payload: bytes, responder: Responder) -> None:
+        if kind == "reservations":
+            try:
+                responder.reply(json.dumps(self.snapshot()).encode())
+            finally:
+                responder.finish()
+        elif kind == "fleet":
+            task = asyncio.ensure_future(self._answer_fleet(responder))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+        elif kind == "force-release":
+            try:
+                try:
+                    courier = json.loads(payload)["courier"]
+                    check_name(courier, "courier")
+                except (ValueError, KeyError, TypeError, UnicodeDecodeError, ProtocolError) as error:
+                    answer = {"node": self.node_id, "error": f"bad force-release payload: {error}"}
+                else:
+                    try:
+                        count = self.force_release(courier)
+                    except ProtocolError as error:
+                        answer = {"node": self.node_id, "courier": courier, "error": str(error)}
+                    else:
+                        answer = {"node": self.node_id, "courier": courier, "released": True, "outputs": count}
+                responder.reply(json.dumps(answer).encode())
+            finally:
+                responder.finish()
+        else:
+            responder.finish()
+
+    async def _answer_fleet(self, responder: Responder) -> None:
+        """Relay: ask every node reachable from here for its snapshot (Zenoh peers do not relay queries)."""
+        try:
+            replies = await self.transport.query("reservations", timeout=1.0)
+            snapshots = []
+            for raw in replies:
+                with contextlib.suppress(ValueError, UnicodeDecodeError):
+                    snapshots.append(json.loads(raw))
+            if not any(isinstance(s, dict) and s.get("node") == self.node_id for s in snapshots):
+                snapshots.append(self.snapshot())
+            responder.reply(json.dumps(snapshots).encode())
+        finally:
+            responder.finish()

@@ -1,0 +1,233 @@
+"""Durable node state: a voter's grants and tombstones, and the node's own requests and counters.
+
+A node collects the changes of one event in a :class:`Batch` and applies it with :meth:`Store.apply` (one atomic,
+synchronous transaction) *before* it hands out any message that depends on it. :class:`SqliteStore` is the durable
+store (stdlib ``sqlite3``, WAL journal, ``synchronous=FULL``); :class:`MemoryStore` has the same interface for the
+simulator, where a "crash" keeps the store object and discards the node.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import sqlite3
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from minifab.protocol.errors import ProtocolError
+
+
+@dataclass
+class StoreState:
+    """Everything a node persisted, as loaded at (re)start."""
+
+    meta: dict[str, int] = field(default_factory=dict)
+    grants: dict[str, dict[str, Any]] = field(default_factory=dict)  # voter: rid -> grant record
+    tombstones: dict[str, set[int]] = field(default_factory=dict)  # voter: requester -> finished seqs
+    low_water: dict[str, int] = field(default_factory=dict)  # voter: requester -> all lower seqs finished
+    forced: dict[str, int] = field(default_factory=dict)  # voter: courier -> highest force-released incarnation
+    own: dict[str, dict[str, Any]] = field(default_factory=dict)  # requester: rid -> own request record
+    forces: dict[str, str] = field(default_factory=dict)  # operator: force-release op -> courier, until acked
+
+
+@dataclass
+class Batch:
+    """The durable changes of one event, applied atomically."""
+
+    ops: list[tuple[str, tuple[Any, ...]]] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.ops)
+
+    def set_meta(self, key: str, value: int) -> None:
+        self.ops.append(("meta", (key, value)))
+
+    def put_grant(self, rid: str, record: dict[str, Any]) -> None:
+        self.ops.append(("put_grant", (rid, record)))
+
+    def delete_grant(self, rid: str) -> None:
+        self.ops.append(("del_grant", (rid,)))
+
+    def add_tombstone(self, requester: str, seq: int) -> None:
+        self.ops.append(("tomb", (requester, seq)))
+
+    def set_low_water(self, requester: str, low_water: int) -> None:
+        """Every request of ``requester`` below ``low_water`` is finished; drops their tombstones."""
+        self.ops.append(("lwm", (requester, low_water)))
+
+    def set_forced(self, courier: str, incarnation: int) -> None:
+        self.ops.append(("forced", (courier, incarnation)))
+
+    def put_own(self, rid: str, record: dict[str, Any]) -> None:
+        self.ops.append(("put_own", (rid, record)))
+
+    def delete_own(self, rid: str) -> None:
+        self.ops.append(("del_own", (rid,)))
+
+    def put_force(self, op: str, courier: str) -> None:
+        self.ops.append(("put_force", (op, courier)))
+
+    def delete_force(self, op: str) -> None:
+        self.ops.append(("del_force", (op,)))
+
+
+class Store(Protocol):
+    """What a node needs from its persistence."""
+
+    def load(self) -> StoreState: ...
+
+    def apply(self, batch: Batch) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def _apply_to(state: StoreState, batch: Batch) -> None:
+    for op, args in batch.ops:
+        if op == "meta":
+            state.meta[args[0]] = args[1]
+        elif op == "put_grant":
+            state.grants[args[0]] = args[1]  # records are fresh dicts of plain values; load() copies
+        elif op == "del_grant":
+            state.grants.pop(args[0], None)
+        elif op == "tomb":
+            state.tombstones.setdefault(args[0], set()).add(args[1])
+        elif op == "lwm":
+            requester, low = args
+            state.low_water[requester] = max(low, state.low_water.get(requester, 0))
+            kept = {s for s in state.tombstones.get(requester, ()) if s >= state.low_water[requester]}
+            if kept:
+                state.tombstones[requester] = kept
+            else:
+                state.tombstones.pop(requester, None)
+        elif op == "forced":
+            state.forced[args[0]] = max(args[1], state.forced.get(args[0], -1))
+        elif op == "put_own":
+            state.own[args[0]] = args[1]
+        elif op == "del_own":
+            state.own.pop(args[0], None)
+        elif op == "put_force":
+            state.forces[args[0]] = args[1]
+        elif op == "del_force":
+            state.forces.pop(args[0], None)
+        else:  # pragma: no cover - Batch only builds the ops above
+            raise ProtocolError(f"unknown store operation {op!r}")
+
+
+class MemoryStore:
+    """In-process store for the simulator: survives the node object, not the process."""
+
+    def __init__(self) -> None:
+        self._state = StoreState()
+        self.commits = 0
+
+    def load(self) -> StoreState:
+        return copy.deepcopy(self._state)
+
+    def apply(self, batch: Batch) -> None:
+        if batch:
+            _apply_to(self._state, batch)
+            self.commits += 1
+
+    def close(self) -> None:
+        pass
+
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS grants (rid TEXT PRIMARY KEY, record TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS tombstones (requester TEXT NOT NULL, seq INTEGER NOT NULL, PRIMARY KEY (requester, seq));
+CREATE TABLE IF NOT EXISTS low_water (requester TEXT PRIMARY KEY, seq INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS forced (courier TEXT PRIMARY KEY, incarnation INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS own (rid TEXT PRIMARY KEY, record TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS forces (op TEXT PRIMARY KEY, courier TEXT NOT NULL);
+"""
+
+
+class SqliteStore:
+    """Durable store: one SQLite file per node, WAL journal, ``synchronous=FULL``; one transaction per batch."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = str(path)
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(_SCHEMA)
+        except sqlite3.Error as error:
+            raise ProtocolError(f"{self.path}: cannot open the reservation store: {error}") from None
+        self._lock = threading.Lock()
+        self.commits = 0
+
+    def load(self) -> StoreState:
+        db = self._db
+        try:
+            state = StoreState()
+            state.meta = {k: int(v) for k, v in db.execute("SELECT key, value FROM meta")}
+            state.grants = {rid: json.loads(rec) for rid, rec in db.execute("SELECT rid, record FROM grants")}
+            for requester, seq in db.execute("SELECT requester, seq FROM tombstones"):
+                state.tombstones.setdefault(requester, set()).add(int(seq))
+            state.low_water = {r: int(s) for r, s in db.execute("SELECT requester, seq FROM low_water")}
+            state.forced = {c: int(i) for c, i in db.execute("SELECT courier, incarnation FROM forced")}
+            state.own = {rid: json.loads(rec) for rid, rec in db.execute("SELECT rid, record FROM own")}
+            state.forces = dict(db.execute("SELECT op, courier FROM forces"))
+        except (sqlite3.Error, ValueError) as error:
+            raise ProtocolError(f"{self.path}: the reservation store is unreadable: {error}") from None
+        return state
+
+    def apply(self, batch: Batch) -> None:
+        if not batch:
+            return
+        with self._lock:
+            db = self._db
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                for op, args in batch.ops:
+                    self._apply_one(db, op, args)
+                db.execute("COMMIT")
+            except BaseException:
+                db.execute("ROLLBACK")
+                raise
+            self.commits += 1
+
+    @staticmethod
+    def _apply_one(db: sqlite3.Connection, op: str, args: tuple[Any, ...]) -> None:
+        if op == "meta":
+            db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", args)
+        elif op == "put_grant":
+            db.execute("INSERT OR REPLACE INTO grants VALUES (?, ?)", (args[0], json.dumps(args[1])))
+        elif op == "del_grant":
+            db.execute("DELETE FROM grants WHERE rid = ?", args)
+        elif op == "tomb":
+            db.execute("INSERT OR IGNORE INTO tombstones VALUES (?, ?)", args)
+        elif op == "lwm":
+            requester, low = args
+            db.execute(
+                "INSERT INTO low_water VALUES (?, ?) ON CONFLICT(requester) DO UPDATE SET seq = max(seq, excluded.seq)",
+                (requester, low),
+            )
+            db.execute(
+                "DELETE FROM tombstones WHERE requester = ? AND seq < (SELECT seq FROM low_water WHERE requester = ?)",
+                (requester, requester),
+            )
+        elif op == "forced":
+            db.execute(
+                "INSERT INTO forced VALUES (?, ?) "
+                "ON CONFLICT(courier) DO UPDATE SET incarnation = max(incarnation, excluded.incarnation)",
+                args,
+            )
+        elif op == "put_own":
+            db.execute("INSERT OR REPLACE INTO own VALUES (?, ?)", (args[0], json.dumps(args[1])))
+        elif op == "del_own":
+            db.execute("DELETE FROM own WHERE rid = ?", args)
+        elif op == "put_force":
+            db.execute("INSERT OR REPLACE INTO forces VALUES (?, ?)", args)
+        elif op == "del_force":
+            db.execute("DELETE FROM forces WHERE op = ?", args)
+        else:  # pragma: no cover
+            raise ProtocolError(f"unknown store operation {op!r}")
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

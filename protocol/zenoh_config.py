@@ -1,0 +1,126 @@
+"""Build the `zenoh.Config` of one protocol session (peer mode).
+
+Two set-ups (see docs/transport.md):
+
+* tests and benchmarks: explicit endpoints, ``listen = [tcp/127.0.0.1:P_i]`` and ``connect`` = every other
+  peer's endpoint, multicast scouting off. Zenoh 1.x peers do not relay for other peers, so the mesh must be
+  full; a peer keeps retrying the endpoints it cannot reach yet (fast back-off), so processes may start in any
+  order and a restarted peer is reconnected.
+* a real LAN: multicast scouting on (and gossip), or ``connect`` to one or more routers.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+from minifab.protocol.errors import ProtocolError
+
+ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/\S+$")
+
+
+class EndpointError(ProtocolError):
+    """An endpoint string Zenoh cannot use."""
+
+
+def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
+    if not ENDPOINT.match(endpoint):
+        raise EndpointError(
+            f"{where} {endpoint!r}: must look like PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447 "
+            "(protocol one of tcp, udp, tls, quic, unixsock-stream, ws)"
+        )
+    return endpoint
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """What varies between the test and the LAN set-ups; everything else keeps Zenoh's defaults."""
+
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    mode: str = "peer"
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    retry_init_ms: int = 50
+    retry_max_ms: int = 1000
+    lease_ms: int | None = None
+    extra: dict[str, object] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for endpoint in (*self.listen, *self.connect):
+            check_endpoint(endpoint)
+        if self.mode not in ("peer", "client", "router"):
+            raise EndpointError(f"mode {self.mode!r}: must be one of peer, client, router")
+
+
+def build_config(settings: SessionSettings) -> zenoh.Config:
+    """The `zenoh.Config` for ``settings``."""
+    config = zenoh.Config()
+
+    def put(key: str, value: object) -> None:
+        config.insert_json5(key, json.dumps(value))
+
+    put("mode", settings.mode)
+    if settings.listen:
+        put("listen/endpoints", list(settings.listen))
+    put("connect/endpoints", list(settings.connect))
+    # Keep retrying unreachable peers (they may start later or restart), with a short back-off.
+    put("connect/timeout_ms", {"router": -1, "peer": -1, "client": 0})
+    put("connect/exit_on_failure", {"router": False, "peer": False, "client": True})
+    put(
+        "connect/retry",
+        {
+            "period_init_ms": settings.retry_init_ms,
+            "period_max_ms": settings.retry_max_ms,
+            "period_increase_factor": 2,
+        },
+    )
+    put("scouting/multicast/enabled", settings.multicast_scouting)
+    put("scouting/gossip/enabled", settings.gossip_scouting)
+    if settings.lease_ms is not None:
+        put("transport/link/tx/lease", settings.lease_ms)
+    for key, value in settings.extra.items():
+        put(key, value)
+    return config
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def loopback_mesh(ports: Sequence[int], index: int) -> SessionSettings:
+    """Test set-up of peer ``index`` of a full mesh on 127.0.0.1 (multicast scouting off)."""
+    return SessionSettings(
+        listen=(loopback_endpoint(ports[index]),),
+        connect=tuple(loopback_endpoint(p) for i, p in enumerate(ports) if i != index),
+    )
+
+
+def free_ports(count: int) -> list[int]:
+    """``count`` distinct TCP ports free on 127.0.0.1 now (bound then released, so not guaranteed later)."""
+    sockets: list[socket.socket] = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind(("127.0.0.1", 0))
+            sockets.append(s)
+        return [s.getsockname()[1] for s in sockets]
+    finally:
+        for s in sockets:
+            s.close()
+
+
+def parse_endpoints(values: Iterable[str] | None, where: str) -> tuple[str, ...]:
+    """Endpoints from CLI values (each may hold several, comma separated)."""
+    out: list[str] = []
+    for value in values or ():
+        for part in value.split(","):
+            part = part.strip()
+            if part:
+                out.append(check_endpoint(part, where))
+    return tuple(out)

@@ -1,0 +1,128 @@
+"""The seeded simulation: ≥ 2,000 seeds with loss, duplication, reordering, delay, partitions, crash/restart and
+operator removal; safety is checked after every event and liveness at the end of every run."""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from minifab.protocol import simnet
+from minifab.protocol.conflicts import ConflictRelation
+from minifab.protocol.node import ReservationNode
+from minifab.protocol.simnet import SCENARIOS, run_seed, scenario_for, uncontended_messages
+
+CHUNK = 100
+DEFAULT_SEEDS = 2000
+
+
+def _failures(seeds, config):
+    results = [run_seed(seed, config) for seed in seeds]
+    bad = [(r.seed, r.violations[:2], r.liveness[:2]) for r in results if not r.ok]
+    return results, bad
+
+
+@pytest.mark.parametrize("start", range(0, DEFAULT_SEEDS, CHUNK))
+def test_default_scenario_is_safe_and_live(start: int) -> None:
+    results, bad = _failures(range(start, start + CHUNK), SCENARIOS["default"])
+    assert bad == []
+    assert sum(r.grants for r in results) > CHUNK  # the runs do real work...
+    assert sum(r.crashes for r in results) > 0 and sum(r.partitions for r in results) > 0  # ...under faults
+
+
+@pytest.mark.parametrize(("family", "seeds"), [("clean", 40), ("lossy", 40), ("faulty", 60), ("contended", 25)])
+def test_other_scenario_families_are_safe_and_live(family: str, seeds: int) -> None:
+    results, bad = _failures(range(10_000, 10_000 + seeds), SCENARIOS[family])
+    assert bad == []
+    if family == "contended":
+        assert sum(r.deadlocks for r in results) > 0  # hold-and-wait cycles happen and get resolved
+
+
+def test_runs_are_deterministic() -> None:
+    assert run_seed(123) == run_seed(123)
+
+
+def test_checker_catches_a_broken_protocol(monkeypatch) -> None:
+    """Sanity of the harness: a node that grants on a single vote must be caught violating safety."""
+    original = ReservationNode.__init__
+
+    def minority_quorum(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        self.quorum = 1
+
+    monkeypatch.setattr(ReservationNode, "__init__", minority_quorum)
+    results = [run_seed(seed, SCENARIOS["contended"]) for seed in range(5)]
+    assert any(r.violations for r in results)
+
+
+def test_uncontended_cost_is_two_messages_per_peer() -> None:
+    for nodes in (3, 5, 10):
+        acquire, cycle = uncontended_messages(nodes)
+        assert acquire == 2 * (nodes - 1)
+        assert cycle == 4 * (nodes - 1)  # with the release and its acknowledgements
+
+
+def test_mixed_profile_rotates_families() -> None:
+    assert {scenario_for("mixed", s)[0] for s in range(len(SCENARIOS))} == set(SCENARIOS)
+
+
+# ------------------------------------------------------------------------------------- adversarial scheduling
+ACTIONS = st.lists(
+    st.tuples(
+        st.sampled_from(
+            ["deliver", "deliver", "deliver", "dup", "drop", "tick", "request", "release", "crash", "withdraw"]
+        ),
+        st.integers(0, 50),
+        st.sampled_from(["x", "y", "z"]),
+        st.sampled_from([frozenset({"A"}), frozenset({"B"}), frozenset({"A", "C"}), frozenset({"C"})]),
+    ),
+    max_size=120,
+)
+ADV_RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
+
+
+@settings(max_examples=150, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ACTIONS)
+def test_adversarial_schedules_never_break_safety(manual, actions) -> None:
+    """Hypothesis picks which message arrives next, duplicates, drops, crashes and restarts nodes."""
+    cluster = manual(["x", "y", "z"], ADV_RELATION)
+    crashed: dict[str, frozenset[str]] = {}
+    for action, index, node, areas in actions:
+        live = node in cluster.nodes
+        if action in ("deliver", "dup", "drop") and cluster.wire:
+            i = index % len(cluster.wire)
+            if action == "dup":
+                cluster.wire.append(cluster.wire[i])
+            elif action == "drop":
+                cluster.wire.pop(i)
+            else:
+                cluster.deliver(i)
+        elif action == "tick":
+            cluster.tick_all(0.03 * (index % 5))
+        elif action == "request" and live:
+            cluster.request(node, set(areas))
+        elif action == "release" and live:
+            cluster.take(node, cluster.nodes[node].release(cluster.nodes[node].held, cluster.now))
+        elif action == "withdraw" and live:
+            for rid in list(cluster.nodes[node].pending_requests()):
+                cluster.take(node, cluster.nodes[node].withdraw(rid, cluster.now))
+        elif action == "crash":
+            if live:
+                crashed[node] = cluster.nodes[node].held
+                cluster.crash(node)
+            else:
+                cluster.boot(node)
+                assert cluster.nodes[node].held == crashed.pop(node)
+        holdings = {n: inst.held for n, inst in cluster.nodes.items()} | crashed
+        for a, held_a in holdings.items():
+            for b, held_b in holdings.items():
+                assert a == b or not ADV_RELATION.sets_conflict(held_a, held_b), (a, held_a, b, held_b)
+        for inst in cluster.nodes.values():
+            grants = list(inst.voter_grants().values())
+            for i, (courier_a, areas_a) in enumerate(grants):
+                for courier_b, areas_b in grants[i + 1 :]:
+                    assert courier_a == courier_b or not ADV_RELATION.sets_conflict(areas_a, areas_b)
+
+
+def test_simnet_is_library_code() -> None:
+    assert simnet.Cluster and simnet.EventLoop and simnet.SimNetwork and simnet.RandomCourier
