@@ -7,10 +7,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from minifab.agents.errors import InputError
+from minifab.agents.plant_table import parse_plant
 from minifab.agents.tables import COURIER_CONTROL_KEYS, check_keys, number, parse_params, vector
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import DomainError
 from minifab.control.params import ControllerParams
+from minifab.control.plant import PlantConfig
 
 TOP_KEYS = {"courier", "controller", "region", "start", "run", "plant"}
 REGION_KEYS = {"polygon", "theta", "goal"}
@@ -28,7 +30,7 @@ class Scenario:
     v0: tuple[float, float, float]
     duration: float
     control_period: float
-    plant: dict | None = None  # the raw `[plant]` table, parsed by the plant model when present
+    plant: PlantConfig | None = None  # the `[plant]` table (agents/plant_table.py), None: the ideal ẍ = u
 
 
 def read_toml(path: str | Path) -> dict:
@@ -96,5 +98,5 @@ def load_scenario(path: str | Path) -> Scenario:
         raise InputError(f"{file} [run].control_period: {dt} exceeds the duration {duration}")
     if duration / dt > 5e7:
         raise InputError(f"{file} [run]: duration/control_period = {duration / dt:.3g} steps exceeds 5e7")
-    plant = _table(doc, "plant", file, required=False) or None
+    plant = parse_plant(_table(doc, "plant", file, required=False), f"{file} [plant]") if "plant" in doc else None
     return Scenario(file, params, domain, goal, x0, v0, duration, dt, plant)

@@ -72,11 +72,17 @@ def single_courier_us_per_step(steps: int, repeat: int, seed: int = 0) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     figures = {"single": single_courier_us_per_step(args.steps, args.repeat)}
+    from minifab.control.batch import batch_throughput  # batched couriers (docs/plant.md)
+
+    figures["batched"] = batch_throughput(certify(BOX, (0.0, 0.0, 0.0)), couriers=1000, steps=2000)
     s = figures["single"]
     print(f"hybrid controller, one courier: {s['us_per_step']:.2f} µs/step closed loop (median of {args.repeat}; "
           f"target ≤ {TARGET_US:g} µs) → {100 * s['core_share_at_1khz']:.2f} % of a core at 1 kHz")
     print(f"  join step {s['us_per_step_join_only']:.2f} µs, velocity-controller step "
           f"{s['us_per_step_velocity_only']:.2f} µs (including domain checks)")
+    b = figures["batched"]
+    print(f"batched (numpy), {b['couriers']} couriers: {b['courier_steps_per_second']:,.0f} courier-steps/s "
+          f"({b['courier_steps_per_cpu_second']:,.0f} per CPU second; target ≥ 1,000,000)")
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -40,8 +40,14 @@ def simulate_scenario(scenario):
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    certificate, trace = simulate_scenario(scenario)
-    report = run_report(trace, certificate)
+    if scenario.plant is not None:  # the planar-motor plant (docs/plant.md)
+        from minifab.agents.plant_table import simulate_plant_scenario
+
+        certificate, trace, extra = simulate_plant_scenario(scenario)
+        report = {**run_report(trace, certificate, domain=scenario.domain), **extra}
+    else:
+        certificate, trace = simulate_scenario(scenario)
+        report = run_report(trace, certificate)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     if args.plot:

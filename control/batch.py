@@ -1,0 +1,515 @@
+"""The hybrid controller of `minifab.control.hybrid`, vectorised over M couriers (numpy), and a batched simulator.
+
+`BatchController.step(x, v)` applies, to every row of (M, 3) arrays, the same sequencing and formulas as
+`HybridController.step`: stop Φ_S (its plan fixed at activation, planned per courier by the scalar
+`StopController`; its command vectorised), join Φ_J (22)–(31), velocity Φ_V (11) with the exact σ, the final
+saturation guard, and the monotone mode sequence s → j → vw/v. Every branch is evaluated for all couriers and
+selected with masks. Couriers may share one certificate (fast path: plain matrix products) or each have its own
+(faces padded to a common count). `simulate_batch` integrates ẍ = u with an exact zero-order hold and keeps
+per-courier statistics (no per-step trace), for Monte Carlo certification.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from minifab.control import hybrid as _hybrid
+from minifab.control.certify import Certificate
+from minifab.control.errors import StartError
+from minifab.control.hybrid import ZERO_FIELD
+from minifab.control.simulate import SETTLE_ANGLE, SETTLE_POSITION, SETTLE_SPEED
+
+#: Integer mode codes of the batch (NONE: not yet activated).
+NONE, STOP, JOIN, VW, V = -1, 0, 1, 2, 3
+MODE_NAMES = {STOP: "s", JOIN: "j", VW: "vw", V: "v"}
+#: Sequencing rank (s → j → v): vw and v share a rank, as in `hybrid.MODE_RANK`.
+RANK = np.array([0, 1, 2, 2])
+#: Padding offset of a face that does not exist for a courier (β is then huge; its normal is zero).
+_PAD_OFFSET = -1e300
+
+
+@dataclass(frozen=True)
+class BatchOutput:
+    """One batched control step: (M, 3) commands, (M,) mode codes and scalings (as `hybrid.ControlOutput`)."""
+
+    u: np.ndarray
+    mode: np.ndarray
+    upsilon: np.ndarray
+    sigma: np.ndarray
+    sigma_a: np.ndarray
+    sigma_b: np.ndarray
+    sigma_s: np.ndarray
+    zeta: np.ndarray
+    saturated: np.ndarray
+
+
+class BatchController:
+    """M couriers under the hybrid law; `certificates` is one shared Certificate (with `count`) or one per courier.
+
+    Internally states are (3, M) (one row per axis) so that every sum over axes is elementwise and every max over
+    faces is over the outer axis of a (faces, M) array; `step` takes and returns (M, 3) arrays, `step_t` the
+    transposed layout.
+    """
+
+    def __init__(self, certificates: Certificate | Sequence[Certificate], count: int | None = None) -> None:
+        if isinstance(certificates, Certificate):
+            if count is None or count < 1:
+                raise ValueError("a shared certificate needs count ≥ 1 couriers")
+            certs = [certificates]
+            self.count = int(count)
+            self.shared = True
+        else:
+            certs = list(certificates)
+            if not certs:
+                raise ValueError("need at least one certificate")
+            self.count = len(certs)
+            self.shared = False
+        self.certificates = certs
+        M = self.count
+
+        def column(values) -> np.ndarray:
+            arr = np.asarray(values, dtype=float)
+            return np.broadcast_to(arr, (M,)).copy() if len(arr) == 1 else arr
+
+        def rows(values) -> np.ndarray:  # (3, M)
+            arr = np.asarray(values, dtype=float).T
+            return np.ascontiguousarray(np.broadcast_to(arr, (3, M))) if arr.shape[1] == 1 else arr
+
+        self.k = column([c.params.k for c in certs])
+        self.eps_v = column([c.eps_v for c in certs])
+        self.eps_w = column([c.eps_w for c in certs])
+        self.eps_s = column([c.params.eps_s for c in certs])
+        self.clearance_rate = column([c.clearance_rate for c in certs])
+        self.Vt = rows([c.params.velocity_norm for c in certs])
+        self.goal_t = rows([c.goal for c in certs])
+        if self.shared:
+            c = certs[0]
+            self.Q = np.asarray(c.params.envelope.q, dtype=float)  # (12, 3)
+            self.L = np.asarray(c.domain.normals, dtype=float)  # (N, 3)
+            self.c = np.asarray(c.domain.offsets, dtype=float)[:, None]  # (N, 1)
+            self.acc = (1.0 / np.max(self.L @ self.Q.T, axis=1))[:, None]  # 1/Υ(l_i), (N, 1)
+            self.groups = [(c.field, slice(None))]
+        else:
+            n = max(c.domain.face_count for c in certs)
+            self.Q = np.stack([np.asarray(c.params.envelope.q, dtype=float) for c in certs], axis=-1)  # (12, 3, M)
+            self.L = np.zeros((n, 3, M))
+            self.c = np.full((n, M), _PAD_OFFSET)
+            self.acc = np.ones((n, M))
+            for m, cert in enumerate(certs):
+                N = cert.domain.face_count
+                self.L[:N, :, m] = cert.domain.normals
+                self.c[:N, m] = cert.domain.offsets
+                self.acc[:N, m] = 1.0 / np.max(cert.domain.normals @ cert.params.envelope.q.T, axis=1)
+            self.groups = self._field_groups(certs)
+        self._stoppers: list | None = None
+        self.stop_kind = np.zeros(M, dtype=np.int8)  # 0 straight, 1 axes
+        self.stop_accel = np.zeros((3, M))
+        self.stop_frame = np.tile(np.array([[1.0], [0.0]]), (1, M))  # axes plans: (cos φ, sin φ) of their frame
+        self.mode = np.full(M, NONE, dtype=np.int8)
+        self.saturations = np.zeros(M, dtype=np.int64)
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.goal_t.T
+
+    @property
+    def V(self) -> np.ndarray:
+        return self.Vt.T
+
+    @staticmethod
+    def _field_groups(certs):
+        groups: dict[int, tuple] = {}
+        for m, cert in enumerate(certs):
+            key = id(cert)
+            if key not in groups:
+                groups[key] = (cert.field, [])
+            groups[key][1].append(m)
+        return [(f, np.asarray(idx)) for f, idx in groups.values()]
+
+    def reset(self) -> None:
+        self.mode[:] = NONE
+
+    # --- vectorised pieces (transposed layout: (3, M) in, (faces, M) out) ------------------------------------
+    def _dot(self, A: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if A.ndim == 2:
+            return A @ u
+        return A[:, 0] * u[0] + A[:, 1] * u[1] + A[:, 2] * u[2]
+
+    def faces_dot_t(self, u: np.ndarray) -> np.ndarray:
+        """q_iᵀu, (12, M)."""
+        return self._dot(self.Q, u)
+
+    def upsilon_t(self, u: np.ndarray) -> np.ndarray:
+        """Υ(u) of eq. (4), (M,)."""
+        return np.max(self._dot(self.Q, u), axis=0)
+
+    def betas_t(self, x: np.ndarray) -> np.ndarray:
+        """β_i(x) of eq. (7), (N, M)."""
+        return self._dot(self.L, x) - self.c
+
+    def field_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """v̂(x) and the diagonal of Dv̂(x), (3, M) each."""
+        if len(self.groups) == 1:
+            f = self.groups[0][0]
+            return f.velocity(x.T).T, f.slope(x.T).T
+        vh, dv = np.empty_like(x), np.empty_like(x)
+        for f, idx in self.groups:
+            vh[:, idx] = f.velocity(x[:, idx].T).T
+            dv[:, idx] = f.slope(x[:, idx].T).T
+        return vh, dv
+
+    def _deltas(self, v: np.ndarray, betas: np.ndarray) -> np.ndarray:
+        """δ_i of (25), (N, M): 0 for faces not approached, ∞ for a face approached at β ≤ 0."""
+        s = -self._dot(self.L, v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = s * s / (2.0 * self.acc) / betas
+        return np.where(s > 0.0, np.where(betas > 0.0, d, np.inf), 0.0)
+
+    @staticmethod
+    def _decompose(vh: np.ndarray, v: np.ndarray):
+        """ζ, w and v̂ᵀv̂ of (13), with ζ := 0, w := ẋ where v̂ᵀv̂ ≤ ZERO_FIELD."""
+        nn = vh[0] * vh[0] + vh[1] * vh[1] + vh[2] * vh[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            zeta = np.where(nn <= ZERO_FIELD, 0.0, (vh[0] * v[0] + vh[1] * v[1] + vh[2] * v[2]) / nn)
+        return zeta, v - zeta * vh, nn
+
+    def _vnorm2(self, v: np.ndarray) -> np.ndarray:
+        V = self.Vt
+        return V[0] * v[0] * v[0] + V[1] * v[1] * v[1] + V[2] * v[2] * v[2]
+
+    def _codes(self, v, betas, vh, zeta, w):
+        """Velocity-domain code (V, VW or NONE) and the basic (3), (5) membership, per courier."""
+        margin = np.min(betas, axis=0)
+        vn2 = self._vnorm2(v)
+        self.last_margin, self.last_vnorm2 = margin, vn2  # reused by simulate_batch's statistics
+        basic = (margin >= 0.0) & (np.sqrt(vn2) <= 1.0)
+        wn = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        d = v - vh
+        dd = 0.5 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        ok = basic & ~(margin < wn / self.clearance_rate)
+        code = np.where(ok & (dd < self.eps_v), V,
+                        np.where(ok & (zeta >= 0.0) & (zeta <= 1.0) & (wn < self.eps_w), VW, NONE))
+        return code, basic
+
+    # --- (M, 3) conveniences ------------------------------------------------------------------------------------
+    def upsilon(self, u) -> np.ndarray:
+        return self.upsilon_t(np.asarray(u, dtype=float).T)
+
+    def betas(self, x) -> np.ndarray:
+        """β_i(x), (M, N)."""
+        return self.betas_t(np.asarray(x, dtype=float).T).T
+
+    def classify(self, x, v) -> np.ndarray:
+        """The highest domain holding each state: V, VW, JOIN, STOP or NONE (unsavable), as `HybridController`."""
+        x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
+        xt, vt = x.T, v.T
+        betas = self.betas_t(xt)
+        vh, _ = self.field_t(xt)
+        zeta, w, _ = self._decompose(vh, vt)
+        code, basic = self._codes(vt, betas, vh, zeta, w)
+        join = basic & (np.sum(self._deltas(vt, betas), axis=0) < 1.0)
+        out = np.where(code != NONE, code, np.where(join, JOIN, NONE)).astype(np.int8)
+        for m in np.flatnonzero(out == NONE):
+            if self._stopper(int(m)).plan(x[m], v[m]) is not None:
+                out[m] = STOP
+        return out
+
+    def _stopper(self, m: int):
+        if self._stoppers is None:
+            from minifab.control.stop import StopController
+
+            self._stoppers = [StopController.from_certificate(c) for c in self.certificates]
+        return self._stoppers[0 if self.shared else m]
+
+    # --- the hybrid law --------------------------------------------------------------------------------------
+    def step(self, x, v) -> BatchOutput:
+        """One control step for every courier, (M, 3) states (the sequencing of `HybridController.step`)."""
+        out = self.step_t(np.asarray(x, dtype=float).T, np.asarray(v, dtype=float).T)
+        return BatchOutput(out.u.T, out.mode, out.upsilon, out.sigma, out.sigma_a, out.sigma_b, out.sigma_s,
+                           out.zeta, out.saturated)
+
+    def step_t(self, x: np.ndarray, v: np.ndarray) -> BatchOutput:
+        """`step` on (3, M) states; the returned u is (3, M)."""
+        mode = self.mode
+        betas = self.betas_t(x)
+        vh, dv = self.field_t(x)
+        zeta, w, nn = self._decompose(vh, v)
+        code, basic = self._codes(v, betas, vh, zeta, w)
+        deltas = self._deltas(v, betas)
+        sigma_a = np.sum(deltas, axis=0)
+        in_join = basic & (sigma_a < 1.0)
+
+        deciding = mode <= JOIN  # None, s or j: re-check the domains
+        to_velocity = ~deciding | (code != NONE)
+        accepts = self._join_accepts(in_join, self.last_vnorm2, sigma_a)
+        stopping = np.where(mode == NONE, ~in_join, (mode == STOP) & ~accepts)
+        to_stop = deciding & (code == NONE) & stopping
+        to_join = deciding & (code == NONE) & ~to_stop
+        fresh = to_stop & (mode == NONE)
+        if fresh.any():
+            self._plan_stops(np.flatnonzero(fresh), x, v, betas)
+
+        # Φ_V (11) with the exact σ.
+        d = v - vh
+        in_nv = 0.5 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < self.eps_v
+        zc = np.clip(zeta, 0.0, 1.0)
+        f = zc * dv * v
+        qd = self._dot(self.Q, d)
+        qf = self._dot(self.Q, f)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            limit = np.where(qd < 0.0, (1.0 - qf) / (-self.k * qd), np.inf)
+        sigma = np.maximum(np.minimum(1.0, np.min(limit, axis=0)), 0.0)
+        u = f - (self.k * sigma) * d
+        sigma = np.where(to_velocity, sigma, 1.0)
+        zeta_out = np.where(to_velocity, zeta, 0.0)
+        sa = np.zeros(self.count)
+        sb = np.zeros(self.count)
+        ss = np.zeros(self.count)
+
+        if to_join.any():  # Φ_J (22)–(31)
+            uj, sbj, ssj, zj = self._join(v, deltas, sigma_a, vh, zeta, w, nn)
+            u = np.where(to_join, uj, u)
+            sb = np.where(to_join, sbj, sb)
+            ss = np.where(to_join, ssj, ss)
+            zeta_out = np.where(to_join, zj, zeta_out)
+            sa = np.where(to_join, sigma_a, sa)
+        if to_stop.any():  # Φ_S: the fixed plan's command
+            u = np.where(to_stop, self._stop_command(v), u)
+
+        new_mode = np.where(to_velocity, np.where(in_nv, V, VW), np.where(to_stop, STOP, JOIN)).astype(np.int8)
+        self.mode = new_mode
+
+        ups = self.upsilon_t(u)
+        saturated = ups > 1.0 + 1e-12
+        if saturated.any():
+            u = np.where(saturated, u / np.where(saturated, ups, 1.0), u)
+            ups = np.where(saturated, 1.0, ups)
+            self.saturations += saturated
+        return BatchOutput(u, new_mode, ups, sigma, sa, sb, ss, zeta_out, saturated)
+
+    def _join_accepts(self, in_join, vnorm2, sigma_a) -> np.ndarray:
+        """`HybridController.join_accepts`: Φ_S hands over to Φ_J in the join domain once ‖ẋ‖_V ≤ HANDOVER_SPEED
+        or Σδ ≤ HANDOVER_DELTA."""
+        speed = getattr(_hybrid, "HANDOVER_SPEED", 0.0)
+        delta = getattr(_hybrid, "HANDOVER_DELTA", -1.0)
+        return in_join & ((np.sqrt(vnorm2) <= speed) | (sigma_a <= delta))
+
+    def _join(self, v, deltas, sigma_a, vh, zeta, w, nn):
+        """Φ_J for all couriers: (u, σ_b, σ_s, ζ reported), (3, M) layout."""
+        finite = np.isfinite(sigma_a)
+        weights = np.where(np.isfinite(deltas), deltas * self.acc, 0.0)  # (N, M)
+        if self.L.ndim == 2:
+            ua = self.L.T @ weights
+        else:
+            ua = np.sum(self.L * weights[:, None, :], axis=0)
+        over = sigma_a >= 1.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u_over = np.where(finite, ua / sigma_a, 0.0)
+        brake = ~((zeta >= 0.0) & (zeta <= 1.0))
+        ups_v = self.upsilon_t(v)
+        brake_on = brake & (ups_v > 0.0)
+        sigma_b = np.where(brake_on, 1.0 - sigma_a, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.where(brake_on, sigma_b / ups_v, 0.0)
+        u_brake = ua - g * v
+        # Steering (28)–(30).
+        V = self.Vt
+        us = -w
+        metric = ((V[0] * v[0] * us[0] + V[1] * v[1] * us[1] + V[2] * v[2] * us[2]) >= 0.0) & (nn > ZERO_FIELD)
+        vv = V[0] * vh[0] * vh[0] + V[1] * vh[1] * vh[1] + V[2] * vh[2] * vh[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(metric, (V[0] * vh[0] * v[0] + V[1] * vh[1] * v[1] + V[2] * vh[2] * v[2]) / vv, 0.0)
+        us = np.where(metric, r * vh - v, us)
+        ups_s = self.upsilon_t(us)
+        rest = 1.0 - sigma_a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sigma_s = np.where(ups_s > self.eps_s, rest / ups_s, ups_s / (self.eps_s * self.eps_s) * rest)
+        sigma_s = np.where(brake, 0.0, sigma_s)
+        u_steer = ua + sigma_s * us
+        u = np.where(over, u_over, np.where(brake, u_brake, u_steer))
+        return (u, np.where(over, 0.0, sigma_b), np.where(over, 0.0, sigma_s), np.where(over, 0.0, zeta))
+
+    def _plan_stops(self, idx, x, v, betas) -> None:
+        for m in idx:
+            m = int(m)
+            plan = self._stopper(m).plan(x[:, m], v[:, m])
+            if plan is None:
+                raise StartError(
+                    f"courier {m}: start x={tuple(x[:, m])}, v={tuple(v[:, m])} is unsavable: outside every "
+                    f"controller's domain (min β={float(np.min(betas[:, m])):.3g})"
+                )
+            self.stop_kind[m] = 0 if plan.kind == "straight" else 1
+            self.stop_accel[:, m] = plan.accel
+            self.stop_frame[:, m] = getattr(plan, "frame", (1.0, 0.0))
+
+    def _stop_command(self, v):
+        """Φ_S's command (`StopController.command`): straight −ẋ·min(K, 1/Υ(ẋ)); axes −clip(K ẋ, ±a) in the plan's
+        frame (translation rotated by φ)."""
+        K = self.k
+        ups = self.upsilon_t(v)
+        g = np.where(ups * K <= 1.0, K, 1.0 / np.where(ups > 0, ups, 1.0))
+        a = self.stop_accel
+        c, sn = self.stop_frame
+        b0 = np.clip(K * (c * v[0] + sn * v[1]), -a[0], a[0])
+        b1 = np.clip(K * (-sn * v[0] + c * v[1]), -a[1], a[1])
+        b2 = np.clip(K * v[2], -a[2], a[2])
+        axes = np.array([-(c * b0 - sn * b1), -(sn * b0 + c * b1), -b2])
+        return np.where(self.stop_kind == 0, -g * v, axes)
+
+
+# --- batched simulation ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BatchResult:
+    """Per-courier statistics of a batched run (violations are judged with `tolerance`)."""
+
+    settled_at: np.ndarray  # (M,) first settled time (as `Trace.settled_at`), NaN if never
+    max_upsilon: np.ndarray
+    max_velocity_norm: np.ndarray
+    min_margin: np.ndarray  # min over time and faces of β_i (the certificate's area)
+    backwards: np.ndarray  # number of backwards mode switches
+    saturations: np.ndarray
+    first_mode: np.ndarray
+    final_x: np.ndarray
+    final_v: np.ndarray
+    steps: int
+    dt: float
+    seconds: float  # wall time
+
+    def violations(self, tolerance: float = 1e-9) -> dict[str, int]:
+        """Couriers breaking (2), (3), (5) or monotone sequencing, by rule."""
+        return {
+            "upsilon (2)": int(np.sum(self.max_upsilon > 1.0 + tolerance)),
+            "velocity (3)": int(np.sum(self.max_velocity_norm > 1.0 + tolerance)),
+            "position (5)": int(np.sum(self.min_margin < -tolerance)),
+            "backwards switch": int(np.sum(self.backwards > 0)),
+        }
+
+    @property
+    def courier_steps_per_second(self) -> float:
+        return len(self.settled_at) * self.steps / self.seconds if self.seconds > 0 else math.inf
+
+
+def simulate_batch(controller: BatchController, x0, v0, duration: float, dt: float, *,
+                   until_settled: bool = True) -> BatchResult:
+    """Run all couriers under ẍ = u (exact ZOH) for `duration` (or until all have settled, if `until_settled`)."""
+    import time
+
+    M = controller.count
+    x = np.array(x0, dtype=float).reshape(-1, 3)
+    v = np.array(v0, dtype=float).reshape(-1, 3)
+    if x.shape != (M, 3) or v.shape != (M, 3):
+        raise ValueError(f"x0 and v0 must be ({M}, 3) arrays")
+    x, v = np.ascontiguousarray(x.T), np.ascontiguousarray(v.T)
+    steps = round(duration / dt)
+    goal = controller.goal_t
+    tol = np.array([SETTLE_POSITION, SETTLE_POSITION, SETTLE_ANGLE])[:, None]
+    speed2 = SETTLE_SPEED * SETTLE_SPEED
+    settled = np.full(M, np.nan)
+    unsettled = np.ones(M, dtype=bool)
+    max_ups = np.zeros(M)
+    max_vn = np.zeros(M)
+    min_margin = np.full(M, np.inf)
+    backwards = np.zeros(M, dtype=np.int64)
+    first_mode = None
+    rank = None
+    half = 0.5 * dt * dt
+    start = time.perf_counter()
+    done = 0
+
+    def check(t: float) -> None:
+        e = np.abs(x - goal) <= tol
+        ok = e[0] & e[1] & e[2] & ((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) <= speed2) & unsettled
+        if ok.any():
+            settled[ok] = t
+            unsettled[ok] = False
+
+    for i in range(steps):
+        out = controller.step_t(x, v)
+        if first_mode is None:
+            first_mode = out.mode.copy()
+            rank = RANK[out.mode]
+        else:
+            new_rank = RANK[out.mode]
+            backwards += new_rank < rank
+            rank = new_rank
+        np.maximum(max_ups, out.upsilon, out=max_ups)
+        np.maximum(max_vn, controller.last_vnorm2, out=max_vn)
+        np.minimum(min_margin, controller.last_margin, out=min_margin)
+        check(i * dt)
+        u = out.u
+        x += v * dt + half * u
+        v += dt * u
+        done = i + 1
+        if until_settled and not unsettled.any():
+            break
+    np.minimum(min_margin, np.min(controller.betas_t(x), axis=0), out=min_margin)
+    max_vn = np.sqrt(np.maximum(max_vn, controller._vnorm2(v)))
+    check(done * dt)
+    seconds = time.perf_counter() - start
+    return BatchResult(settled, max_ups, max_vn, min_margin, backwards, controller.saturations.copy(),
+                       first_mode if first_mode is not None else np.full(M, NONE), x.T.copy(), v.T.copy(), done,
+                       dt, seconds)
+
+
+def sample_savable_starts(controller: BatchController, count: int, rng: np.random.Generator,
+                          *, max_rounds: int = 200) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`count` random starts in the hybrid controller's domain (x uniform in 𝒫, ẋ uniform in ‖ẋ‖_V < 1), using the
+    first courier's certificate; returns (x, v, mode code)."""
+    cert = controller.certificates[0]
+    poly = np.asarray(cert.domain.polygon)
+    lo = np.array([poly[:, 0].min(), poly[:, 1].min(), cert.domain.theta[0]])
+    hi = np.array([poly[:, 0].max(), poly[:, 1].max(), cert.domain.theta[1]])
+    Vs = np.sqrt(np.asarray(cert.params.velocity_norm))
+    xs, vs, codes = [], [], []
+    have = 0
+    for _ in range(max_rounds):
+        n = max(4 * (count - have), 64)
+        x = rng.uniform(lo, hi, (n, 3))
+        x = x[np.all(cert.domain.beta(x) >= 0.0, axis=1)]
+        g = rng.normal(size=(len(x), 3))
+        g /= np.linalg.norm(g, axis=1, keepdims=True)
+        v = g * rng.uniform(0.0, 1.0, (len(x), 1)) ** (1.0 / 3.0) / Vs
+        if not len(x):
+            continue
+        batch = BatchController(cert, len(x))
+        code = batch.classify(x, v)
+        keep = code != NONE
+        xs.append(x[keep])
+        vs.append(v[keep])
+        codes.append(code[keep])
+        have += int(keep.sum())
+        if have >= count:
+            break
+    x, v, c = np.concatenate(xs)[:count], np.concatenate(vs)[:count], np.concatenate(codes)[:count]
+    if len(x) < count:
+        raise StartError(f"found only {len(x)} savable starts of {count} requested")
+    return x, v, c
+
+
+def batch_throughput(certificate: Certificate, couriers: int = 1000, steps: int = 2000, repeat: int = 3,
+                     seed: int = 0, dt: float = 1e-4) -> dict:
+    """Courier-steps per second of `simulate_batch` (controller + ZOH + statistics) from random savable starts,
+    median over `repeat` runs of `steps` steps each; wall-clock and process-CPU rates."""
+    import statistics
+    import time
+
+    rng = np.random.default_rng(seed)
+    x, v, _ = sample_savable_starts(BatchController(certificate, 1), couriers, rng)
+    wall, cpu = [], []
+    for _ in range(repeat):
+        batch = BatchController(certificate, couriers)
+        t0 = time.process_time()
+        result = simulate_batch(batch, x, v, steps * dt, dt, until_settled=False)
+        cpu.append(couriers * result.steps / max(time.process_time() - t0, 1e-9))
+        wall.append(result.courier_steps_per_second)
+    return {
+        "couriers": couriers,
+        "steps": steps,
+        "courier_steps_per_second": statistics.median(wall),
+        "courier_steps_per_cpu_second": statistics.median(cpu),
+        "runs": wall,
+    }
