@@ -166,7 +166,7 @@ class BatchController:
         """δ_i of (25), (N, M): 0 for faces not approached, ∞ for a face approached at β ≤ 0."""
         s = -self._dot(self.L, v)
         with np.errstate(divide="ignore", invalid="ignore"):
-            d = s * s / (2.0 * self.acc) / betas
+            d = (1.0 + _hybrid.AVOID_MARGIN) * s * s / (2.0 * self.acc) / betas
         return np.where(s > 0.0, np.where(betas > 0.0, d, np.inf), 0.0)
 
     @staticmethod
@@ -309,6 +309,12 @@ class BatchController:
         over = sigma_a >= 1.0
         with np.errstate(divide="ignore", invalid="ignore"):
             u_over = np.where(finite, ua / sigma_a, 0.0)
+        if not np.all(finite):  # on or past a face while approaching it: push back along those faces' normals
+            hit = np.isinf(deltas)  # (N, M)
+            pushes = np.where(hit, self.acc, 0.0)
+            count = np.maximum(np.sum(hit, axis=0), 1)
+            push = (self.L.T @ pushes if self.L.ndim == 2 else np.sum(self.L * pushes[:, None, :], axis=0)) / count
+            u_over = np.where(finite, u_over, push)
         brake = ~((zeta >= 0.0) & (zeta <= 1.0))
         ups_v = self.upsilon_t(v)
         brake_on = brake & (ups_v > 0.0)

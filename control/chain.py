@@ -33,11 +33,13 @@ def settled(x, v, goal) -> bool:
 class ChainedController:
     """Runs the legs' hybrid controllers in order, handing over when the next one's domain holds the state."""
 
-    def __init__(self, legs: Sequence[Certificate], stop_at: Iterable[int] = ()) -> None:
+    def __init__(
+        self, legs: Sequence[Certificate], stop_at: Iterable[int] = (), control_period: float | None = None
+    ) -> None:
         if not legs:
             raise ValueError("a chain needs at least one leg")
         self.certificates = tuple(legs)
-        self.controllers = [HybridController(c) for c in legs]
+        self.controllers = [HybridController(c, control_period) for c in legs]
         self.stop_at = frozenset(stop_at)
         self.active = 0
         self.steps = 0
@@ -120,7 +122,7 @@ def simulate_chain(
     stop_on_arrival: bool = True,
 ) -> ChainTrace:
     """Simulate the chain (exact ZOH, `minifab.control.simulate`) until arrival (or for `duration`)."""
-    chain = ChainedController(legs, stop_at)
+    chain = ChainedController(legs, stop_at, dt)
     goal = chain.goal
 
     def arrived(x, v) -> bool:

@@ -33,6 +33,10 @@ MODE_RANK = {"s": 0, "j": 1, "vw": 2, "v": 2}
 HANDOVER_SPEED = 1e-3
 #: Σδ at or below which Φ_S hands over to Φ_J at any speed.
 HANDOVER_DELTA = 0.01
+#: κ of the avoidance law: δ_i = (1 + κ)·max(−l_iᵀẋ, 0)²/(2 a_i β_i). The paper's δ (κ = 0) decelerates exactly enough
+#: to stop *on* face i (d/dt(ẋ²/β) = 0), so sampling creeps across it; with κ > 0, ẋ²/β strictly decreases and the
+#: stop ends ≥ κ/(1 + κ)·β₀ short of the face. The join domain Σδ_i < 1 shrinks by the factor 1/(1 + κ).
+AVOID_MARGIN = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,8 +57,13 @@ class ControlOutput:
 class HybridController:
     """Φ_J → Φ_V for one certified area and goal. Not thread-safe; one instance per courier and area."""
 
-    def __init__(self, certificate: Certificate) -> None:
+    def __init__(self, certificate: Certificate, control_period: float | None = None) -> None:
+        """`control_period` (s), when known, caps Φ_J's braking and steering gains at 1/dt (dead-beat): one
+        zero-order-hold period never reverses ẋ or overshoots w = 0, which would chatter at 1 kHz. The caps only
+        shrink terms, so (2), (23) and (24) still hold."""
         self.certificate = certificate
+        self.control_period = control_period
+        self.deadbeat_gain = math.inf if not control_period else 1.0 / control_period
         c = certificate
         p = c.params
         field = c.field
@@ -119,7 +128,7 @@ class HybridController:
             if s > 0.0:
                 if beta <= 0.0:
                     return math.inf
-                total += s * s / (2.0 * acc) / beta
+                total += (1.0 + AVOID_MARGIN) * s * s / (2.0 * acc) / beta
         return total
 
     def in_velocity_neighbourhood(self, x, v) -> bool:
@@ -247,6 +256,18 @@ class HybridController:
         u = (f[0] - ks * d[0], f[1] - ks * d[1], f[2] - ks * d[2])
         return self._finish(u, "v" if in_nv else "vw", sigma=sigma, zeta=zeta)
 
+    def _push_back(self, v, betas) -> tuple[float, float, float]:
+        """The mean of u_{l,i} over the faces approached at β_i ≤ 0 (Υ ≤ 1 by subadditivity)."""
+        u = [0.0, 0.0, 0.0]
+        count = 0
+        for (a, b, c), beta, acc in zip(self.normals, betas, self.normal_accel, strict=True):
+            if beta <= 0.0 and a * v[0] + b * v[1] + c * v[2] < 0.0:
+                u[0] += a * acc
+                u[1] += b * acc
+                u[2] += c * acc
+                count += 1
+        return (u[0] / count, u[1] / count, u[2] / count)
+
     def _join(self, x, v, betas) -> ControlOutput:
         """Φ_J, eq. (22): u = σ_a u_a + σ_b u_b + σ_s u_s with avoidance > braking > steering."""
         # Avoidance (25): Σ δ_i u_{l,i}, with Υ ≤ Σ δ_i = σ_a by sublinearity.
@@ -255,14 +276,16 @@ class HybridController:
         for (a, b, c), beta, acc in zip(self.normals, betas, self.normal_accel, strict=True):
             s = -(a * v[0] + b * v[1] + c * v[2])
             if s > 0.0:
-                delta = s * s / (2.0 * acc) / beta if beta > 0.0 else math.inf
+                delta = (1.0 + AVOID_MARGIN) * s * s / (2.0 * acc) / beta if beta > 0.0 else math.inf
                 sigma_a += delta
                 ua[0] += delta * a * acc
                 ua[1] += delta * b * acc
                 ua[2] += delta * c * acc
         if sigma_a >= 1.0:  # outside the join domain: all capacity to avoidance (never expected inside 𝒮_J)
             if math.isinf(sigma_a):
-                return self._finish((0.0, 0.0, 0.0), "j", sigma_a=sigma_a)
+                # On or past a face while approaching it: all capacity to pushing back along the normals of the
+                # faces approached at β ≤ 0 (never u = 0, which would let the courier drift out).
+                return self._finish(self._push_back(v, betas), "j", sigma_a=sigma_a)
             u = (ua[0] / sigma_a, ua[1] / sigma_a, ua[2] / sigma_a)
             return self._finish(u, "j", sigma_a=sigma_a)
         vh, _ = self._field(x)
@@ -275,6 +298,9 @@ class HybridController:
             if ups_v > 0.0:
                 sigma_b = 1.0 - sigma_a
                 g = sigma_b / ups_v
+                if g > self.deadbeat_gain:  # one control period would reverse ẋ: brake to rest, no further
+                    g = self.deadbeat_gain
+                    sigma_b = g * ups_v
                 u = [u[0] - g * v[0], u[1] - g * v[1], u[2] - g * v[2]]
         else:
             # Steering (28)–(31): reduce the velocity normal to v̂ (Euclidean, or in the V metric).
@@ -290,5 +316,7 @@ class HybridController:
                 sigma_s = rest / ups_s
             else:
                 sigma_s = ups_s / (self.eps_s * self.eps_s) * rest
+            if sigma_s > self.deadbeat_gain:  # one control period would overshoot w = 0 (chattering at 1 kHz)
+                sigma_s = self.deadbeat_gain
             u = [u[0] + sigma_s * us[0], u[1] + sigma_s * us[1], u[2] + sigma_s * us[2]]
         return self._finish((u[0], u[1], u[2]), "j", sigma_a=sigma_a, sigma_b=sigma_b, sigma_s=sigma_s, zeta=zeta)

@@ -30,7 +30,7 @@ def simulate_scenario(scenario):
         certificate = certify(scenario.domain, scenario.goal, scenario.params)
     except ControlError as error:
         raise InputError(f"{scenario.path}: area and goal cannot be certified: {error}") from None
-    controller = HybridController(certificate)
+    controller = HybridController(certificate, control_period=scenario.control_period)
     try:
         trace = simulate(controller, scenario.x0, scenario.v0, scenario.duration, scenario.control_period)
     except ControlError as error:

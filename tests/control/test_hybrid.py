@@ -117,3 +117,41 @@ def test_sequencing_never_goes_backwards(x, v):
         xs = [a + b * dt + 0.5 * dt * dt * c for a, b, c in zip(xs, vs, out.u, strict=True)]
         vs = [b + dt * c for b, c in zip(vs, out.u, strict=True)]
     assert math.isfinite(xs[0])
+
+
+def test_avoidance_stops_short_of_the_face():
+    """With κ > 0 the join's avoidance ends strictly inside 𝒫 (the paper's δ stops exactly on the face)."""
+    from minifab.control.hybrid import AVOID_MARGIN
+    from minifab.control.simulate import simulate
+
+    h = HybridController(CERT)
+    x0, v0 = (0.05, -0.06, 0.0), (0.75, 0.0, 0.0)  # heading at the x = 0.1 face, wrong way for the goal
+    assert h.classify(x0, v0) == "j"
+    sigma = h.delta_sum(x0, v0)
+    trace = simulate(h, x0, v0, 0.3, 1e-4)
+    beta0 = 0.1 - x0[0]
+    closest = 0.1 - trace.x[:, 0].max()
+    assert closest > 0.5 * AVOID_MARGIN / (1 + AVOID_MARGIN) * beta0 * (1 - sigma), closest
+
+
+def test_push_back_on_the_face():
+    """On a face and moving out (a state only sampling or noise can produce): push back, never u = 0."""
+    h = HybridController(CERT)
+    x, v = (0.1, 0.0, 0.0), (0.01, 0.0, 0.0)
+    out = h._join(x, v, h.betas(x))
+    assert out.u[0] < 0 and out.upsilon == pytest.approx(1.0)
+
+
+def test_deadbeat_caps_at_one_khz():
+    """At a known control period, steering never overshoots w = 0 in one step (no chattering at 1 kHz)."""
+    dt = 1e-3
+    h = HybridController(CERT, control_period=dt)
+    x = (0.05, 0.0, 0.0)
+    v = (-0.01, 0.002, 0.0)  # small w: full-capacity steering would reverse it within one period
+    out = h._join(x, v, h.betas(x))
+    vh, _ = h._field(x)
+    _, w, _ = h._decompose(vh, v)
+    u, vh = np.array(out.u), np.array(vh)
+    w_next = np.array(w) + dt * u - (u @ vh) / (vh @ vh) * dt * vh
+    assert np.linalg.norm(w_next) <= np.linalg.norm(w) + 1e-12
+    assert out.sigma_s <= 1 / dt + 1e-9

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from minifab.control.certify import certify
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError, StartError
-from minifab.control.hybrid import HybridController
+from minifab.control.hybrid import AVOID_MARGIN, HybridController
 from minifab.control.simulate import simulate, zoh_step
 from minifab.control.stop import StopController, required_deceleration, stop_distance
 
@@ -42,7 +42,8 @@ def check_run(certificate, trace):
 def test_issue_example_runs_stop_first_and_stays_in_the_box(box_certificate):
     x0, v0 = (0.091, 0.091, 0.0), (0.7, 0.7, 0.0)
     controller = HybridController(box_certificate)
-    assert controller.delta_sum(x0, v0) == pytest.approx(1.47, abs=0.01)
+    # the paper's Σδ_i (κ = 0) is ≈ 1.5 as the issue says; minifab's δ carries the avoidance margin 1 + κ
+    assert controller.delta_sum(x0, v0) / (1 + AVOID_MARGIN) == pytest.approx(1.47, abs=0.01)
     assert not controller.in_join_domain(x0, v0)
     assert controller.classify(x0, v0) == "s" and controller.in_domain(x0, v0)
     trace = simulate(controller, x0, v0, 0.8, 1e-4)
