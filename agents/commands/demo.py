@@ -1,27 +1,45 @@
-"""`minifab demo`: the main job. Runs the paper's Figure 3 cases and writes a summary and plots to ./minifab-demo/.
+"""`minifab demo`: the embedded minifactory (`layouts/minifactory.toml`) with 4 courier agents for about 30 s.
 
-(Grows into the multi-courier factory demo once the agents exist.)
+Starts 4 agent processes and a monitor on loopback (`minifab run`'s launcher), with random lifelong missions, then
+writes into ``./minifab-demo/``: ``summary.json`` (the run's summary: the Auditor on the merged recording),
+``recording.jsonl`` (the merged recording), ``paths.png`` (a plot of the couriers' paths) and ``run.gif`` (the
+animation, via `minifab replay`'s module). ``--paper`` also writes the paper's Figure 3 runs (the earlier demo) into
+``paper/``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
+import sys
 from pathlib import Path
 
-from minifab.agents.figures.paper import FIGURE3_RUNS, figure3_traces
-from minifab.agents.plots import plot_run
-from minifab.agents.sim_report import run_report
+from minifab.agents.commands.audit import print_summary
+from minifab.agents.errors import InputError
+from minifab.agents.launcher import DEFAULT_REALTIME, FleetSpec, run_fleet
+from minifab.agents.layout import bundled_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("demo", help="run the demo and write its summary and plots to ./minifab-demo/")
+    parser = subparsers.add_parser("demo", help="4 couriers on the minifactory for ~30 s: summary, plot and GIF in "
+                                                "./minifab-demo/")
     parser.add_argument("--out", default="minifab-demo", help="output folder (default: ./minifab-demo)")
+    parser.add_argument("--duration", type=float, default=30.0, metavar="S", help="seconds of missions (default 30)")
+    parser.add_argument("--couriers", type=int, default=4, metavar="N", help="default 4")
+    parser.add_argument("--seed", type=int, default=0, metavar="K", help="missions and start places (default 0)")
+    parser.add_argument("--realtime", type=int, default=DEFAULT_REALTIME, metavar="PRIO",
+                        help="SCHED_FIFO priority of the control threads (0: normal scheduling)")
+    parser.add_argument("--paper", action="store_true", help="also write the paper's Figure 3 runs into paper/")
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
+def paper_page(out: Path) -> None:
+    """The paper's Figure 3 cases (the provisional demo): a summary and three plots."""
+    from minifab.agents.figures.paper import FIGURE3_RUNS, figure3_traces
+    from minifab.agents.plots import plot_run
+    from minifab.agents.sim_report import run_report
+
     out.mkdir(parents=True, exist_ok=True)
     certificate, traces = figure3_traces()
     summary = {}
@@ -31,9 +49,35 @@ def run(args: argparse.Namespace) -> int:
         report["start"] = {"x": list(FIGURE3_RUNS[name][0]), "v": list(FIGURE3_RUNS[name][1])}
         summary[name] = report
         plot_run(trace, certificate, out / f"run-{name}.png", title=f"run {name}")
-        print(f"run {name}: modes {' → '.join(report['modes'])}, settled at {report['settled_at']} s, "
-              f"max Υ {report['max_upsilon']:.3f}, min margin {report['min_boundary_margin']:.4f} m")
     summary["certificate"] = certificate.as_dict()
     (out / "summary.json").write_text(json.dumps(summary, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
-    print(f"wrote {out}/summary.json and run-A/B/C.png")
-    return 0
+    print(f"wrote {out}/summary.json and run-A/B/C.png (paper Figure 3)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.duration > 0 or args.couriers < 1:
+        raise InputError("demo: --duration must be positive and --couriers at least 1")
+    from minifab.agents.commands.replay import sample, write_animation, write_path_plot
+    from minifab.agents.monitor import load_audit_layout
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    layout_path = bundled_layout("minifactory")
+    spec = FleetSpec(layout=layout_path, couriers=args.couriers, factory="demo", workdir=out / "agents",
+                     seed=args.seed, realtime=args.realtime)
+    if spec.workdir.is_dir():
+        shutil.rmtree(spec.workdir)  # a fresh run: the agents must not recover an earlier demo's state
+    record = out / "recording.jsonl"
+    summary = run_fleet(spec, args.duration, record=record,
+                        progress=lambda line: print(line, file=sys.stderr, flush=True))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    print_summary(summary)
+    layout = load_audit_layout(layout_path)
+    fps = 10.0
+    replay = sample([str(record)], layout, fps=fps, speed=2.0, max_frames=200)
+    gif = write_animation(replay, layout, out / "run.gif", fps=fps)
+    plot = write_path_plot(replay, layout, out / "paths.png")
+    print(f"wrote {out}/summary.json, {record.name}, {plot.name}, {gif.name} ({len(replay.frames)} frames)")
+    if args.paper:
+        paper_page(out / "paper")
+    return 0 if summary["clean"] else 1

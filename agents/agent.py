@@ -1,0 +1,471 @@
+"""The courier agent process (`minifab agent`, docs/agents.md): one Zenoh session, the protocol node, the 1 kHz loop.
+
+Threads and what they own:
+
+* the **asyncio loop** (main thread): the Zenoh session (through `ZenohTransport`), the `ReservationNode` under a
+  `NodeRunner` (SQLite store), the recording writer and the telemetry publisher, the persister of the courier's
+  physical state, signals;
+* the **control thread** (`agent_loop.ControlLoop`): the simulated plant and the `CourierBrain`, stepped at 1 kHz.
+
+They meet in two non-blocking hand-offs: protocol outputs (`Granted`, `Refused`, `Released`, `Deadlock` with the
+node's occupancy) go into the loop's inbox, a `queue.SimpleQueue`; the brain's actions and records come back through
+``loop.call_soon_threadsafe``. The control thread never waits on the network, the disk or the asyncio loop.
+
+Every record is written to the agent's own JSON Lines file (authoritative) and published, as the same line, on
+``minifab/<factory>/telemetry/<courier>``. t is the run's shared clock (`RunClock(--t0)`).
+
+Restart: if the courier's persisted physical state exists (`agent_state`), the agent writes a ``restart`` record and
+a ``grant`` per area its node still holds (from SQLite), puts the courier at rest where its drive's safety stop
+brought it, and lets the brain resume the mission in progress.
+
+Shutdown (SIGINT, SIGTERM, or EOF on stdin with ``--stop-on-eof``): stop the control thread, persist the state,
+write the final counters, then close the Zenoh session from the loop (never inside a callback).
+
+Standard output carries one JSON line per life-cycle event (``ready``, ``mesh``, ``started``, ``mission``, ``idle``,
+``bye``) so launchers and tests can wait on them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from minifab.agents import recording as rec
+from minifab.agents.agent_loop import ControlLoop, IdealPlant
+from minifab.agents.agent_state import PhysicalState, load_state, save_state, state_path
+from minifab.agents.courier import (
+    BrainOutput,
+    CourierBrain,
+    ReleaseAreas,
+    RequestAreas,
+    WithdrawRequest,
+    occupancy_from_snapshot,
+)
+from minifab.agents.courier_routing import conflict_relation
+from minifab.agents.errors import InputError
+from minifab.agents.layout import Layout, load_layout
+from minifab.agents.missions import RandomMissions, ScriptedMissions
+from minifab.protocol.keys import FactoryKeys, check_name
+from minifab.protocol.node import Deadlock, Granted, Refused, Released, ReservationNode
+from minifab.protocol.runner import NodeRunner, PeerChange, to_jsonable
+from minifab.protocol.store import SqliteStore
+from minifab.protocol.transport import ZenohTransport
+from minifab.protocol.zenoh_config import SessionSettings
+
+log = logging.getLogger("minifab.agents.agent")
+
+#: Seconds between two periodic writes of the courier's physical state (it is also written before every release).
+PERSIST_PERIOD = 0.05
+#: Nice value of an agent process run with --realtime (its control thread is SCHED_FIFO).
+REALTIME_NICE = -10
+#: GIL switch interval of an agent process (s): the control thread gets the GIL back within this.
+SWITCH_INTERVAL = 0.0005
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    layout: Path
+    courier: str
+    roster: tuple[str, ...]
+    start: str | None
+    db: Path
+    record: Path
+    factory: str = "minifab"
+    session: SessionSettings = field(default_factory=SessionSettings)
+    t0: float | None = None
+    missions: tuple[str, ...] | None = None  # scripted stations; None: random (seed) or none
+    seed: int | None = None
+    dt: float = 1e-3
+    stop_on_eof: bool = False
+    stats_every: float = 0.0  # s between "stats" lines on stdout (0: none)
+    realtime: int = 0  # SCHED_FIFO priority of the control thread (0: normal scheduling)
+    wait_go: bool = False  # first start: after holding the start area, wait for a "go" line on stdin
+
+
+def emit(event: str, t: float, **fields: Any) -> None:
+    """One life-cycle line on stdout."""
+    sys.stdout.write(json.dumps({"event": event, "t": round(t, 6), **to_jsonable(fields)}) + "\n")
+    sys.stdout.flush()
+
+
+class CountingMissions:
+    """A mission source that counts the missions it hands out (persisted, so a restart does not repeat them)."""
+
+    def __init__(self, source: Any, counters: dict[str, int]) -> None:
+        self.source = source
+        self.counters = counters
+
+    def next(self, courier: str, here: str | None) -> str | None:
+        target = self.source.next(courier, here) if self.source is not None else None
+        if target is not None:
+            self.counters["missions_started"] += 1
+        return target
+
+
+def parse_start(layout: Layout, spec: str) -> tuple[str, tuple[float, float, float], str | None]:
+    """``--start``: a station id, or ``AREA@X,Y,THETA`` (a pose at rest in an area) → (area, pose, station)."""
+    if "@" in spec:
+        area, _, pose_text = spec.partition("@")
+        try:
+            pose = tuple(float(c) for c in pose_text.split(","))
+        except ValueError:
+            pose = ()
+        if len(pose) != 3:
+            raise InputError(f"--start {spec!r}: expected a station id or AREA@X,Y,THETA")
+        layout.area(area)  # InputError naming the layout if unknown
+        return area, pose, None  # type: ignore[return-value]
+    station = layout.station(spec)
+    return station.area, tuple(station.pose), station.id  # type: ignore[return-value]
+
+
+def mission_source(layout: Layout, settings: AgentSettings, persisted: PhysicalState | None) -> Any:
+    started = persisted.missions_started if persisted is not None else 0
+    if settings.missions is not None:
+        for station in settings.missions:
+            layout.station(station)
+        return ScriptedMissions({settings.courier: list(settings.missions)[started:]})
+    if settings.seed is not None:
+        lives = persisted.incarnation if persisted is not None else 0
+        return RandomMissions(layout, settings.seed if lives == 0 else settings.seed * 7919 + lives)
+    return None
+
+
+class Agent:
+    """One courier agent; `run` until stopped."""
+
+    def __init__(self, settings: AgentSettings) -> None:
+        self.settings = settings
+        self.id = check_name(settings.courier, "--id")
+        if self.id not in settings.roster:
+            raise InputError(f"--roster {','.join(settings.roster)}: must include this courier's --id {self.id!r}")
+        for name in settings.roster:
+            check_name(name, "--roster entry")
+        self.clock = rec.RunClock(settings.t0)
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop_event: asyncio.Event | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.control: ControlLoop | None = None
+        self.runner: NodeRunner | None = None
+        self.node: ReservationNode | None = None
+        self.writer: rec.RecordingWriter | None = None
+        self.publisher: Any = None
+        self.state_file = state_path(settings.db)
+        self.mesh = False
+        self.idle_reported = False
+        self.counters = {"missions_started": 0, "missions_done": 0}
+        self.telemetry_errors = 0
+        self._tasks: set[asyncio.Task] = set()
+
+    # --- records ------------------------------------------------------------------------------------------
+    def record(self, record: rec.Record) -> None:
+        """Write to the agent's file (authoritative), then publish the same line (best effort)."""
+        data = self.writer.write(record)
+        if self.publisher is not None:
+            try:
+                self.publisher.put(data)
+            except Exception:
+                self.telemetry_errors += 1
+        if isinstance(record, rec.Mission) and record.event == "done":
+            emit("mission", record.t, courier=self.id, to=record.to, done=self.counters["missions_done"])
+
+    # --- protocol side (loop thread) ----------------------------------------------------------------------
+    def on_output(self, event: Any) -> None:
+        if isinstance(event, Granted | Refused | Released):
+            self.inbox.put((event, None))
+        elif isinstance(event, Deadlock):
+            self.inbox.put((event, occupancy_from_snapshot(self.node.snapshot(), self.id)))
+        elif isinstance(event, PeerChange):
+            complete = set(self.runner.alive_peers) >= set(self.settings.roster) - {self.id}
+            if complete and not self.mesh:
+                emit("mesh", self.clock.now(), courier=self.id, alive=sorted(self.runner.alive_peers))
+            self.mesh = complete
+
+    def post(self, kind: str, payload: Any) -> None:
+        """Called by the control thread: hand over to the loop, never block."""
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(self._handle, kind, payload)
+
+    def _handle(self, kind: str, payload: Any) -> None:
+        if self.writer is None:  # shutting down
+            return
+        if kind == "records":
+            for record in payload:
+                self.record(record)
+        elif kind == "out":
+            out, _state = payload
+            self.execute(out)
+        elif kind == "phase":
+            if payload == "idle" and not self.idle_reported:
+                self.idle_reported = True
+                emit("idle", self.clock.now(), courier=self.id, missions_done=self.counters["missions_done"])
+        elif kind == "crashed" and self.stop_event is not None:
+            self.stop_event.set()
+
+    def execute(self, out: BrainOutput) -> None:
+        for record in out.records:  # a release record is written before the release is sent
+            self.record(record)
+        runner = self.runner
+        for action in out.actions:
+            if isinstance(action, RequestAreas):
+                areas = sorted(action.areas)
+                rid = runner.submit(areas)
+                self._spawn(runner.wait_for(rid, areas, None))  # drops the runner's future when answered
+            elif isinstance(action, ReleaseAreas):
+                self.persist()  # the courier is out of these areas: persist that before anybody may enter them
+                runner.release(sorted(action.areas))
+            elif isinstance(action, WithdrawRequest):
+                rid = action.request_id
+                pending = self.node.pending_requests()
+                if rid not in pending:
+                    rid = next((r for r, a in pending.items() if a == action.areas), None)
+                if rid is not None:
+                    runner.withdraw(rid)
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.ensure_future(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    def loop_stats(self) -> dict[str, Any] | None:
+        control = self.control
+        if control is None:
+            return None
+        return {**control.stats.as_dict(), "scheduling": control.scheduling}
+
+    # --- physical state -----------------------------------------------------------------------------------
+    def persist(self) -> None:
+        control = self.control
+        state = control.physical_state() if control is not None else None
+        if state is not None:
+            try:
+                save_state(self.state_file, state)
+            except OSError as error:
+                log.error("%s: cannot persist the courier's state: %s", self.state_file, error)
+
+    async def persister(self) -> None:
+        while True:
+            await asyncio.sleep(PERSIST_PERIOD)  # a period, not synchronisation
+            self.persist()
+
+    async def stats_printer(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.stats_every)
+            emit("stats", self.clock.now(), courier=self.id, loop=self.loop_stats(),
+                 missions_done=self.counters["missions_done"])
+
+    # --- life cycle ---------------------------------------------------------------------------------------
+    def _start_brain(self, layout: Layout, persisted: PhysicalState | None) -> tuple[CourierBrain, IdealPlant,
+                                                                                     BrainOutput, int]:
+        settings = self.settings
+        if persisted is not None:
+            self.counters.update(missions_started=persisted.missions_started, missions_done=persisted.missions_done)
+        missions = CountingMissions(mission_source(layout, settings, persisted), self.counters)
+        brain = CourierBrain(layout, self.id, missions)
+        t = self.clock.now()
+        held = self.node.held
+        if persisted is None:
+            area, pose, station = parse_start(layout, settings.start)
+            out = brain.start(t, pose, (0.0, 0.0, 0.0), held, station=station, area=area)
+            return brain, IdealPlant(pose), out, 1
+        # Restart: the drive's safety stop brought the courier to rest at `persisted.rest`.
+        self.record(rec.Restart(t, self.id))
+        for area in sorted(held):
+            self.record(rec.grant(t, self.id, area))
+        out = brain.start(t, persisted.rest, (0.0, 0.0, 0.0), held, target=persisted.target,
+                          station=persisted.station, area=persisted.area)
+        return brain, IdealPlant(persisted.rest), out, persisted.incarnation + 1
+
+    async def run(self) -> int:
+        settings = self.settings
+        self.loop = asyncio.get_running_loop()
+        self.stop_event = asyncio.Event()
+        self.go = asyncio.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self.loop.add_signal_handler(signum, self.stop_event.set)
+        layout = load_layout(settings.layout)
+        persisted = load_state(self.state_file)
+        if persisted is None:  # bad input is refused before anything is opened or written
+            if settings.start is None:
+                raise InputError(f"courier {self.id}: first start needs --start STATION (no persisted state at "
+                                 f"{self.state_file})")
+            parse_start(layout, settings.start)
+        mission_source(layout, settings, persisted)
+        conflicts = conflict_relation(layout)
+        try:
+            settings.db.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise InputError(f"--db {settings.db}: cannot create its folder: {error.strerror}") from None
+        store = SqliteStore(settings.db)
+        self.node = ReservationNode(self.id, settings.roster, conflicts, store)
+        transport = ZenohTransport(settings.factory, self.id, settings.roster, settings.session)
+        self.runner = NodeRunner(self.node, transport, on_output=self.on_output)
+        header = rec.Header(layout=str(settings.layout), footprint=tuple(layout.courier.footprint),
+                            couriers=(self.id,), factory=settings.factory, epoch=self.clock.epoch, source=self.id)
+        self.writer = rec.RecordingWriter(settings.record, header)
+        await self.runner.start()
+        try:
+            self.publisher = transport.session.declare_publisher(
+                FactoryKeys(settings.factory).telemetry(self.id),
+                congestion_control=zenoh.CongestionControl.DROP,  # telemetry never blocks; the file is authoritative
+            )
+            emit("ready", self.clock.now(), courier=self.id, held=sorted(self.node.held), restart=persisted is not None)
+            if settings.stop_on_eof or settings.wait_go:
+                self._spawn(self._watch_stdin())
+            boot = asyncio.ensure_future(self.boot(layout, persisted))
+            stopped = asyncio.ensure_future(self.stop_event.wait())
+            await asyncio.wait({boot, stopped}, return_when=asyncio.FIRST_COMPLETED)
+            if boot.done():
+                boot.result()  # a boot error ends the agent (InputError: one line, exit 2)
+                await stopped
+            else:
+                boot.cancel()
+                stopped.cancel()
+        finally:
+            await self.shutdown()
+        return 0
+
+    async def boot(self, layout: Layout, persisted: PhysicalState | None) -> None:
+        """Hold the start area before moving (first start), wait for ``go`` if asked, then run the loop."""
+        settings = self.settings
+        if persisted is None:
+            if settings.start is None:
+                raise InputError(f"courier {self.id}: first start needs --start STATION (no persisted state at "
+                                 f"{self.state_file})")
+            area, _, _ = parse_start(layout, settings.start)
+            await self.place(area)
+            emit("placed", self.clock.now(), courier=self.id, area=area)
+            if settings.wait_go:
+                await self.go.wait()
+        brain, plant, first, incarnation = self._start_brain(layout, persisted)
+        self.control = ControlLoop(brain, plant, self.clock.now, self.post, dt=settings.dt, first=first,
+                                   counters=self.counters, inbox=self.inbox, incarnation=incarnation,
+                                   realtime=settings.realtime)
+        self.persist()
+        self.control.start()
+        emit("started", self.clock.now(), courier=self.id, area=brain.area, pose=list(plant.x),
+             held=sorted(brain.held), incarnation=incarnation, restart=persisted is not None)
+        self._spawn(self.persister())
+        if settings.stats_every > 0:
+            self._spawn(self.stats_printer())
+
+    async def place(self, area: str) -> None:
+        """Acquire the start area (the courier stands in it) before the brain may plan any move."""
+        while area not in self.node.held:
+            self.record(rec.Request(self.clock.now(), self.id, area))
+            result = await self.runner.acquire([area])
+            if isinstance(result, Granted):
+                self.record(rec.grant(self.clock.now(), self.id, area))
+            else:
+                self.record(rec.Withdraw(self.clock.now(), self.id, area, str(getattr(result, "reason", result))))
+                await asyncio.sleep(0.5)  # back-off before asking again
+
+    async def _watch_stdin(self) -> None:
+        """``go`` lines open the start gate; EOF (the launcher died or closed our pipe) stops with --stop-on-eof."""
+        reader = asyncio.StreamReader()
+        await self.loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+        while line := await reader.readline():
+            if line.strip() == b"go":
+                self.go.set()
+        if self.settings.stop_on_eof:
+            self.stop_event.set()
+
+    async def shutdown(self) -> None:
+        control = self.control
+        if control is not None:
+            control.stop()
+            await asyncio.to_thread(control.join, 2.0)
+        for task in list(self._tasks):
+            task.cancel()
+        await asyncio.sleep(0)  # let the control thread's last hand-offs run (they are already queued)
+        t = self.clock.now()
+        if control is not None:
+            self.persist()
+            stats = control.stats
+            with contextlib.suppress(Exception):
+                self.record(rec.Overrun(t, self.id, stats.overruns, stats.periods))
+        writer, self.writer = self.writer, None
+        if self.publisher is not None:
+            with contextlib.suppress(Exception):
+                self.publisher.undeclare()
+            self.publisher = None
+        if self.runner is not None:
+            await self.runner.stop()  # closes the Zenoh session, from the loop, outside any callback
+        if writer is not None:
+            writer.close()
+        if self.node is not None:
+            with contextlib.suppress(Exception):
+                self.node.store.close()
+        emit("bye", t, courier=self.id, loop=self.loop_stats(),
+             missions_done=self.counters["missions_done"], telemetry_errors=self.telemetry_errors)
+
+
+def run_agent(settings: AgentSettings) -> int:
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    if settings.realtime > 0:
+        # Threads made from now on (Zenoh's, asyncio's) inherit a raised CFS priority, so a thread holding the
+        # GIL is not starved by other processes while the SCHED_FIFO control thread waits for it.
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)
+    return asyncio.run(Agent(settings).run())
+
+
+def roster_of(text: str | None, courier: str) -> tuple[str, ...]:
+    if not text:
+        return (courier,)
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
+def default_paths(factory: str, courier: str, db: str | None, record: str | None) -> tuple[Path, Path]:
+    base = Path("minifab-state") / factory
+    return (Path(db) if db else base / f"{courier}.db", Path(record) if record else base / f"{courier}.jsonl")
+
+
+def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start: str | None, *, factory: str,
+                  listen: Sequence[str], connect: Sequence[str], db: Path, record: Path, t0: float,
+                  missions: Sequence[str] | None = None, seed: int | None = None,
+                  stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
+                  wait_go: bool = False) -> list[str]:
+    """The command line of one agent process (used by the launcher and the tests)."""
+    cmd = [sys.executable, "-m", "minifab.agents", "agent", "--layout", str(layout), "--id", courier,
+           "--roster", ",".join(roster), "--factory", factory, "--db", str(db), "--record", str(record),
+           "--t0", repr(t0)]
+    if start is not None:
+        cmd += ["--start", start]
+    for endpoint in listen:
+        cmd += ["--listen", endpoint]
+    for endpoint in connect:
+        cmd += ["--connect", endpoint]
+    if missions is not None:
+        cmd += ["--missions", ",".join(missions)]
+    elif seed is not None:
+        cmd += ["--seed", str(seed)]
+    if stop_on_eof:
+        cmd.append("--stop-on-eof")
+    if stats_every > 0:
+        cmd += ["--stats-every", repr(stats_every)]
+    if realtime > 0:
+        cmd += ["--realtime", str(realtime)]
+    if wait_go:
+        cmd.append("--wait-go")
+    return cmd
+
+
+def wall_epoch() -> float:
+    return time.time()

@@ -1,0 +1,70 @@
+"""`minifab agent --layout FILE --id C1 --start STATION [...]`: one courier agent process (docs/agents.md)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from minifab.agents.agent import AgentSettings, default_paths, roster_of, run_agent
+from minifab.agents.errors import InputError
+from minifab.protocol.keys import check_name
+from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("agent", help="run one courier agent (Zenoh peer, protocol node, 1 kHz loop)")
+    parser.add_argument("--layout", required=True, metavar="FILE", help="layout TOML file")
+    parser.add_argument("--id", required=True, dest="courier", help="this courier's id, e.g. C1")
+    parser.add_argument("--start", metavar="STATION",
+                        help="start station (or AREA@X,Y,THETA); ignored when the courier's persisted state exists")
+    parser.add_argument("--roster", metavar="C1,C2,...", help="every courier of the factory (default: this one)")
+    parser.add_argument("--factory", default="minifab", help="factory name, the key prefix minifab/<factory>/")
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable, comma separated)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="peer endpoint to connect to (repeatable; Zenoh 1.x peers do not relay: list them all)")
+    parser.add_argument("--multicast", action="store_true", help="turn multicast scouting on (a LAN without a list)")
+    parser.add_argument("--db", metavar="PATH", help="SQLite file of the protocol state (default "
+                        "minifab-state/<factory>/<id>.db); the courier's physical state is kept beside it")
+    parser.add_argument("--record", metavar="FILE.jsonl", help="this agent's recording (default beside --db)")
+    parser.add_argument("--t0", type=float, metavar="EPOCH", help="unix time of t = 0 of the run (default: now)")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--missions", metavar="S1,S2,...", help="scripted missions: these stations in order")
+    group.add_argument("--seed", type=int, metavar="K", help="random lifelong missions from seed K")
+    parser.add_argument("--control-period", type=float, default=1e-3, metavar="S", help="default 0.001 (1 kHz)")
+    parser.add_argument("--stop-on-eof", action="store_true", help="stop cleanly when stdin closes")
+    parser.add_argument("--wait-go", action="store_true",
+                        help="first start: once the start area is held, wait for a line 'go' on stdin (launchers "
+                             "use it so that every courier holds its start area before any moves)")
+    parser.add_argument("--stats-every", type=float, default=0.0, metavar="S",
+                        help="print a stats line (control-loop counters) every S seconds")
+    parser.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                        help="run the control thread SCHED_FIFO at this priority (1-99; needs CAP_SYS_NICE)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    courier = check_name(args.courier, "--id")
+    factory = check_name(args.factory, "--factory")
+    layout = Path(args.layout)
+    if not layout.exists():
+        raise InputError(f"--layout {layout}: no such file")
+    if not (math.isfinite(args.control_period) and 1e-4 <= args.control_period <= 0.1):
+        raise InputError(f"--control-period {args.control_period!r}: must be between 0.0001 and 0.1 s")
+    if not 0 <= args.realtime <= 99:
+        raise InputError(f"--realtime {args.realtime}: must be a SCHED_FIFO priority 1-99 (0: off)")
+    listen = parse_endpoints(args.listen, "--listen")
+    connect = parse_endpoints(args.connect, "--connect")
+    db, record = default_paths(factory, courier, args.db, args.record)
+    missions = None
+    if args.missions is not None:
+        missions = tuple(s.strip() for s in args.missions.split(",") if s.strip())
+    settings = AgentSettings(
+        layout=layout, courier=courier, roster=roster_of(args.roster, courier), start=args.start, db=db,
+        record=record, factory=factory,
+        session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast),
+        t0=args.t0, missions=missions, seed=args.seed, dt=args.control_period, stop_on_eof=args.stop_on_eof,
+        stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go,
+    )
+    return run_agent(settings)

@@ -1,0 +1,44 @@
+"""4 courier agent processes with crossing missions, real Zenoh on loopback: the run is clean and every mission is
+done (the agents' own recordings, merged and audited, are the verdict; the live monitor must agree)."""
+
+from __future__ import annotations
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+CASES = {
+    # start stations; each courier is sent to another's start (the four routes cross on the one-way loop)
+    "minifactory": ({"C1": "glue", "C2": "inspect", "C3": "screw", "C4": "unload"},
+                    {"C1": ["screw"], "C2": ["unload"], "C3": ["glue"], "C4": ["inspect"]}),
+    # corners and a middle station of the 4 × 4 grid: a cyclic exchange, routes crossing in the middle
+    "grid": ({"C1": "nw", "C2": "ne", "C3": "e1", "C4": "sw"},
+             {"C1": ["ne"], "C2": ["e1"], "C3": ["sw"], "C4": ["nw"]}),
+}
+
+
+@pytest.mark.parametrize("layout", sorted(CASES))
+def test_crossing_missions_are_collision_free_and_complete(launch, rt, layout):
+    starts, missions = CASES[layout]
+    fleet = launch(layout, starts=starts, missions=missions, monitor=layout == "minifactory")
+    fleet.go(timeout=120)
+    rt.wait_missions(fleet, missions, timeout=120)
+    codes = fleet.stop()
+    assert all(code == 0 for code in codes.values()), codes  # clean shutdown of every process
+    summary = rt.audit(fleet)
+    assert summary["collisions"] == 0
+    assert summary["area_violations"] == 0
+    assert summary["reservation_overlaps"] == 0
+    assert summary["stuck"] == 0
+    assert summary["missions_completed"] == 4
+    done = {(r.courier, r.to) for r in rt.records(fleet) if r.type == "mission" and r.event == "done"}
+    assert done == {(c, m[0]) for c, m in missions.items()}
+    for courier in fleet.ids:  # every agent ran its loop, counted its periods and wrote ≥ 100 Hz states
+        per = summary["per_courier"][courier] if "per_courier" in summary else None
+        lives = summary["control_loop"][courier]
+        assert lives and lives[0]["periods"] > 1000
+        if per is not None:
+            assert per["states"] >= 0.9 * lives[0]["periods"] / 10
+    if "live_monitor" in summary:  # best effort (a subscriber may miss samples) but it saw no violation
+        live = summary["live_monitor"]
+        assert live["collisions"] == 0 and live["area_violations"] == 0 and live["reservation_overlaps"] == 0
