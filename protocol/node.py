@@ -3,13 +3,15 @@
 Events come in (`request`, `release`, `withdraw`, `receive`, `tick`, `peer_liveliness`, `force_release`), each with
 the current time; outputs come out (`Send` for the transport, `Granted`/`Refused`/`Released`/`Deadlock` for the
 agents layer). The node never does I/O itself except through its `Store`, whose batch for an event is committed
-before the event's outputs are returned, so no message ever depends on unpersisted state.
+before the event's outputs are returned, so no message and no output ever depends on unpersisted state.
 
-Protocol (see ``docs/protocol.md``): a request is broadcast to every roster voter and holds its areas once a strict
-majority granted it. A voter never holds two grants of different couriers with conflicting areas, keeps a grant until
-the requester releases or relinquishes that numbered vote, and persists grants before replying. Contention: a voter
-asks a younger, not-yet-held grant to yield (`Inquire`) on behalf of an older waiting request; the requester gives the
-vote back (`Relinquish`) and never counts that vote number again. Priority is the request's age ``(ts, courier)``.
+Protocol (see ``docs/protocol.md``): a request is sent to every voter of the committee (by default the whole roster)
+and holds its areas once a strict majority of the committee granted it. A voter never holds two grants of different
+couriers with conflicting areas, keeps a grant until the requester releases or relinquishes that numbered vote, and
+persists grants before replying. Contention: a voter asks a younger, not-yet-held grant to yield (`Inquire`) on behalf
+of an older waiting request; the requester gives the vote back (`Relinquish`) and never counts that vote number again.
+Priority is the request's age ``(ts, courier)``. A request's own record is written lazily (committed with the event
+that makes it held, before `Granted`); request ids come from a block reserved on disk, so they are never reused.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from minifab.protocol.errors import ProtocolError
 from minifab.protocol.messages import (
     MAX_AREAS,
     MAX_PATH,
+    VERSION,
     Blocker,
     ForceAck,
     ForceRelease,
@@ -96,13 +99,23 @@ Output = Send | Granted | Refused | Released | Deadlock
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """Timing (seconds) and limits of a node."""
+    """Timing (seconds), limits and the voter committee of a node.
 
-    retransmit_after: float = 0.05  # first retransmission of an unanswered message
+    ``voters``: the committee, a fixed subset of the roster that votes (``None``: every roster node). Every node of a
+    cluster must be given the same committee, like the same roster. ``retransmit_after`` is the floor of the adaptive
+    retransmission timeout (RFC 6298 style: smoothed round trip + 4 × its deviation, Karn's rule, capped at
+    ``max_backoff``); ``adaptive_retransmit=False`` keeps it fixed.
+    """
+
+    retransmit_after: float = 0.05  # first retransmission of an unanswered message (floor of the adaptive timeout)
     max_backoff: float = 1.0  # retransmission interval doubles up to this
     requery_after: float = 0.25  # re-ask a voter that queued us (its later grant may have been lost)
-    deadlock_after: float = 0.5  # a request waiting this long starts deadlock probes, repeated at this period
+    deadlock_after: float = 0.5  # a request waiting this long while its courier holds areas starts deadlock probes
+    max_probe_interval: float = 2.0  # probe rounds of one request back off (doubling) up to this period
     max_areas: int = MAX_AREAS  # areas in one request
+    voters: tuple[str, ...] | None = None  # the voter committee (None: the whole roster)
+    adaptive_retransmit: bool = True
+    seq_block: int = 4  # request ids reserved ahead on disk (extended with ordinary commits)
 
 
 # ------------------------------------------------------------------------------------------------------ inner state
@@ -119,12 +132,14 @@ class _Own:
     created: float
     votes: dict[str, int] = field(default_factory=dict)  # voter -> counted grant number
     relinquished: dict[str, int] = field(default_factory=dict)  # voter -> highest grant number given back
+    sent_at: dict[str, float] = field(default_factory=dict)  # peer -> first transmission (RTT sample, Karn's rule)
     queued: dict[str, tuple[Blocker, ...]] = field(default_factory=dict)  # voter -> blockers it reported
     due: dict[str, float] = field(default_factory=dict)  # peer -> next (re)transmission
     backoff: dict[str, float] = field(default_factory=dict)
     release_out: bool = False  # a Release(keep) is not yet acknowledged by every peer
     acked: set[str] = field(default_factory=set)
     probe_at: float = 0.0
+    probe_interval: float = 0.0
     deadlock_at: float = float("-inf")
 
     def record(self) -> dict[str, Any]:
@@ -175,6 +190,29 @@ class _Ballot:
 
 
 @dataclass
+class _RttEstimator:
+    """Round-trip estimate of a node's exchanges (RFC 6298): smoothed RTT and mean deviation."""
+
+    srtt: float | None = None
+    rttvar: float = 0.0
+    samples: int = 0
+
+    def sample(self, rtt: float) -> None:
+        rtt = max(0.0, rtt)
+        self.samples += 1
+        if self.srtt is None:
+            self.srtt, self.rttvar = rtt, rtt / 2
+        else:
+            self.rttvar = 0.75 * self.rttvar + 0.25 * abs(self.srtt - rtt)
+            self.srtt = 0.875 * self.srtt + 0.125 * rtt
+
+    def timeout(self, floor: float, ceiling: float) -> float:
+        if self.srtt is None:
+            return floor
+        return min(ceiling, max(floor, self.srtt + 4 * self.rttvar))
+
+
+@dataclass
 class _Force:
     courier: str
     acked: set[str] = field(default_factory=set)
@@ -188,7 +226,11 @@ def _seq_of(rid: str) -> int:
 
 # ------------------------------------------------------------------------------------------------------------- node
 class ReservationNode:
-    """The reservation state machine of agent ``node_id`` among ``roster`` (every roster agent is a voter)."""
+    """The reservation state machine of agent ``node_id`` among ``roster``.
+
+    ``voters`` (or ``config.voters``; default: the whole roster) is the committee: a request needs grants from a
+    strict majority of it. Non-voters only request. Every node of a cluster must use the same roster and committee.
+    """
 
     def __init__(
         self,
@@ -197,19 +239,34 @@ class ReservationNode:
         conflicts: ConflictRelation,
         store: Store,
         config: NodeConfig = NodeConfig(),
+        *,
+        voters: Iterable[str] | None = None,
     ) -> None:
         roster_list = list(roster)
         if len(set(roster_list)) != len(roster_list):
             raise ProtocolError(f"roster {roster_list!r}: a node id appears twice")
         if node_id not in roster_list:
-            raise ProtocolError(f"node {node_id!r} is not in the roster {roster_list!r}: every node is a voter")
+            raise ProtocolError(f"node {node_id!r} is not in the roster {roster_list!r}")
         for peer in roster_list:
             if not isinstance(peer, str) or not peer or "#" in peer or len(peer) > 64 or not peer.isprintable():
                 raise ProtocolError(f"roster id {peer!r}: a node id is 1..64 printable characters without '#'")
+        committee = voters if voters is not None else config.voters
+        committee_list = list(roster_list if committee is None else committee)
+        if isinstance(committee, str):
+            raise ProtocolError(f"voters {committee!r}: expected a list of node ids, not one string")
+        if not committee_list or len(set(committee_list)) != len(committee_list):
+            raise ProtocolError(f"voters {committee_list!r}: the committee needs at least one node, none twice")
+        strangers = sorted(set(committee_list) - set(roster_list))
+        if strangers:
+            raise ProtocolError(f"voters {committee_list!r}: {strangers} are not in the roster {roster_list!r}")
         self.node_id = node_id
         self.roster: tuple[str, ...] = tuple(sorted(roster_list))
         self.peers: tuple[str, ...] = tuple(p for p in self.roster if p != node_id)
-        self.quorum = len(self.roster) // 2 + 1
+        self.voters: tuple[str, ...] = tuple(sorted(committee_list))
+        self.voter_peers: tuple[str, ...] = tuple(v for v in self.voters if v != node_id)
+        self.is_voter = node_id in self.voters
+        self._whole_roster_votes = self.voters == self.roster
+        self.quorum = len(self.voters) // 2 + 1
         self.conflicts = conflicts
         self.store = store
         self.config = config
@@ -227,7 +284,12 @@ class ReservationNode:
         self._own: dict[str, _Own] = {}
         self._forces: dict[str, _Force] = {}
         self._force_count = 0
-        self._probes_forwarded: dict[tuple[str, str], float] = {}
+        self._probes_forwarded: dict[tuple[str, str, str], float] = {}
+        self._rtt = _RttEstimator()
+        self._seq_reserved = 0  # sequence numbers below this are reserved on disk (unique forever)
+        self._deferred = Batch()  # durable changes no output depends on yet: committed with the next batch
+        self._must_commit = False
+        self.ghost_requests: frozenset[str] = frozenset()  # ids released at start: sent (maybe) but never persisted
         # voter side
         self._grants: dict[str, _Ballot] = {}
         self._waiting: dict[str, _Ballot] = {}
@@ -269,9 +331,11 @@ class ReservationNode:
         self._started = True
 
         def run() -> None:
+            self._must_commit = True  # the new incarnation is on disk before anything else happens
             meta = state.meta
             self._incarnation = meta.get("incarnation", 0) + 1
-            self._next_seq = meta.get("next_seq", 0)
+            self._next_seq = meta.get("next_seq", 0)  # the end of the reserved block: skip what was left of it
+            durable_seq = meta.get("durable_seq", self._next_seq)
             self._next_grant = meta.get("next_grant", 0)
             self._clock = meta.get("lamport", 0)
             self._batch.set_meta("incarnation", self._incarnation)
@@ -306,6 +370,18 @@ class ReservationNode:
                     self._begin_release(own, frozenset(), now)
                 elif own.state == "done" or own.keep != own.areas:
                     self._begin_release(own, own.keep, now)
+            # Requests possibly sent but not yet on disk when the node stopped (their record is written lazily):
+            # release them everywhere, so that no vote for them lingers. Their ids are never reused (reserved block).
+            # With no older record, one release of the last id does it: its low-water mark covers all lower ids.
+            ghosts = [request_id(self.node_id, seq) for seq in range(durable_seq, self._next_seq)]
+            self.ghost_requests = frozenset(ghosts)
+            for rid in ghosts if self._own else ghosts[-1:]:
+                ghost = _Own(rid, _seq_of(rid), self._clock, frozenset(), "done", frozenset(), now)
+                self._own[rid] = ghost
+                self.counters["ghost_releases"] += 1
+                self._begin_release(ghost, frozenset(), now)
+            self._seq_reserved = self._next_seq + max(1, self.config.seq_block)
+            self._batch.set_meta("next_seq", self._seq_reserved)
 
         return self._event(now, run)
 
@@ -318,7 +394,10 @@ class ReservationNode:
 
         def run() -> None:
             self._next_seq += 1
-            self._batch.set_meta("next_seq", self._next_seq)
+            if self._next_seq > self._seq_reserved:  # reserve a block of ids: unique forever, one commit per block
+                self._seq_reserved = seq + max(1, self.config.seq_block)
+                self._batch.set_meta("next_seq", self._seq_reserved)
+                self._must_commit = True
             reason = self._invalid_request(wanted)
             if reason:
                 self.counters["refused"] += 1
@@ -327,13 +406,18 @@ class ReservationNode:
             self._clock += 1
             own = _Own(rid, seq, self._clock, wanted, "pending", wanted, now)
             own.probe_at = now + self.config.deadlock_after
+            own.probe_interval = self.config.deadlock_after
             self._own[rid] = own
+            # No message depends on this record: the event's batch is deferred to the next commit (at the latest the
+            # one that makes the request held, before `Granted`); a crash before that is covered by the ghost release.
             self._batch.put_own(rid, own.record())
             self.counters["requests"] += 1
-            self._broadcast(self._request_message(own))
-            for peer in self.peers:
-                own.backoff[peer] = self.config.retransmit_after
-                own.due[peer] = now + self.config.retransmit_after
+            self._to_voters(self._request_message(own))
+            timeout = self._rto()
+            for peer in self.voter_peers:
+                own.backoff[peer] = timeout
+                own.due[peer] = now + timeout
+                own.sent_at[peer] = now
 
         return rid, self._event(now, run)
 
@@ -391,14 +475,26 @@ class ReservationNode:
         self._require_started()
         return self._event(now, lambda: self._tick(now))
 
+    def flush(self, now: float) -> list[Output]:
+        """Commit durable changes whose commit was deferred (a new request's record); never needed for safety."""
+        self._require_started()
+
+        def run() -> None:
+            self._must_commit = bool(self._deferred)
+            if self._must_commit:
+                self._batch.set_meta("durable_seq", self._next_seq)
+
+        return self._event(now, run)
+
     def next_deadline(self) -> float | None:
         """When `tick` next has work (``None``: nothing scheduled)."""
         times: list[float] = []
         removed = self._removed()
+        holding = self._holding()
         for own in self._own.values():
             if own.state == "pending":
-                times.extend(t for p, t in own.due.items() if p not in own.votes and p not in removed)
-                if own.blocking_couriers(self.node_id):
+                times.extend(t for p, t in own.due.items() if p not in own.votes)
+                if holding and own.blocking_couriers(self.node_id):
                     times.append(own.probe_at)
             elif own.release_out:
                 times.extend(t for p, t in own.due.items() if p not in own.acked and p not in removed)
@@ -420,7 +516,7 @@ class ReservationNode:
             for own in self._own.values():
                 if peer in own.due:
                     own.due[peer] = now
-                    own.backoff[peer] = self.config.retransmit_after
+                    own.backoff[peer] = self._rto()
             for force in self._forces.values():
                 if peer in force.due:
                     force.due[peer] = now
@@ -438,8 +534,8 @@ class ReservationNode:
             log.warning("%s: operator force-release of courier %r (op %s)", self.node_id, courier, op)
             force = _Force(courier)
             for peer in self.peers:
-                force.due[peer] = now + self.config.retransmit_after
-                force.backoff[peer] = self.config.retransmit_after
+                force.due[peer] = now + self._rto()
+                force.backoff[peer] = self._rto()
             self._forces[op] = force
             self._batch.put_force(op, courier)
             self.counters["force_releases"] += 1
@@ -452,6 +548,9 @@ class ReservationNode:
         return {
             "node": self.node_id,
             "incarnation": self._incarnation,
+            "voters": list(self.voters),
+            "quorum": self.quorum,
+            "retransmit_timeout_s": self._rto(),
             "held": sorted(self.held),
             "holdings": [
                 {"request_id": o.rid, "areas": sorted(o.keep)} for o in self._own.values() if o.state == "held"
@@ -492,14 +591,26 @@ class ReservationNode:
         self._now = now
         self._out = []
         self._batch = Batch()
+        self._must_commit = False
         self._held = None
         body()
         while self._local:
             self._dispatch(self._local.popleft(), now)
-        if self._batch:
-            self._batch.set_meta("lamport", self._clock)
+        if self._batch and not self._must_commit and self._deferrable(self._out):
+            self._deferred.ops.extend(self._batch.ops)  # kept in event order; committed before any later batch
+        elif self._batch:
+            batch = self._batch
+            if self._deferred:
+                batch = Batch(self._deferred.ops + batch.ops)
+                self._deferred = Batch()
+            batch.set_meta("lamport", self._clock)
+            batch.set_meta("durable_seq", self._next_seq)  # every issued request's record is in this batch or on disk
+            block = max(1, self.config.seq_block)
+            if self._seq_reserved - self._next_seq < (block + 1) // 2:  # extend the reservation ahead of need
+                self._seq_reserved = self._next_seq + block
+                batch.set_meta("next_seq", self._seq_reserved)
             try:
-                self.store.apply(self._batch)
+                self.store.apply(batch)
             except Exception as error:  # memory is ahead of disk now: never answer from it again
                 self._broken = str(error) or type(error).__name__
                 self._out = []
@@ -508,6 +619,15 @@ class ReservationNode:
         out, self._out = self._out, []
         self._held = None
         return out
+
+    def _deferrable(self, outputs: list[Output]) -> bool:
+        """Whether no output of this event depends on its durable changes, so that their commit can wait for the
+        next event that commits: true when the event only sends requests, queue reports, inquiries and probes
+        (a new request and this node's vote for its own request, typically) and tells the agents layer nothing."""
+        for item in outputs:
+            if not isinstance(item, Send) or not item.data.startswith(_DEFERRABLE_PREFIXES):
+                return False
+        return True
 
     def _send(self, to: str, message: Message) -> None:
         if to == self.node_id:
@@ -524,17 +644,49 @@ class ReservationNode:
             self.counters["sent"] += len(self.peers)
             self.counters[f"sent_{message.TAG}"] += len(self.peers)
 
+    def _to_voters(self, message: Message) -> None:
+        """Send to every voter of the committee (this node's own vote is handled locally, in the same event)."""
+        if self._whole_roster_votes:
+            self._broadcast(message)
+            return
+        if self.is_voter:
+            self._local.append(message)
+        for voter in self.voter_peers:
+            self._send(voter, message)
+
+    def _rto(self) -> float:
+        """The current retransmission timeout: adaptive (RTT-based) with ``retransmit_after`` as the floor."""
+        cfg = self.config
+        if not cfg.adaptive_retransmit:
+            return cfg.retransmit_after
+        return self._rtt.timeout(cfg.retransmit_after, cfg.max_backoff)
+
+    def _rtt_sample(self, own: _Own, peer: str, now: float) -> None:
+        sent = own.sent_at.pop(peer, None)
+        if sent is not None:
+            self._rtt.sample(now - sent)
+
+    def _refresh_local_blockers(self, own: _Own) -> None:
+        """This node's own vote is never re-asked by retransmission: read what its request waits for here now."""
+        ballot = self._waiting.get(own.rid) if self.is_voter else None
+        if ballot is not None and self.node_id not in own.votes:
+            own.queued[self.node_id] = self._blockers(ballot)
+
+    def _holding(self) -> bool:
+        return any(o.state == "held" and o.keep for o in self._own.values())
+
     def _removed(self) -> set[str]:
         """Couriers force-released by an operator and not heard of since in a new incarnation."""
         return {c for c, inc in self._forced.items() if self._max_inc.get(c, 0) <= inc}
 
     def _required_acks(self) -> set[str]:
-        return set(self.peers) - self._removed()
+        """Who must acknowledge a release: every other voter still in service."""
+        return set(self.voter_peers) - self._removed()
 
     def _force_required(self, force: _Force) -> set[str]:
         """Who must acknowledge a force-release: every peer still in service, and the removed courier itself (so
         that it learns, whenever it restarts, that its areas were taken away)."""
-        return self._required_acks() | ({force.courier} & set(self.peers))
+        return (set(self.peers) - self._removed()) | ({force.courier} & set(self.peers))
 
     def _note_incarnation(self, requester: str, inc: int) -> None:
         if inc > self._max_inc.get(requester, 0):
@@ -561,7 +713,14 @@ class ReservationNode:
 
     def _dispatch(self, message: Message, now: float) -> None:
         self._clock = max(self._clock, message.lc) + 1
-        handler = _HANDLERS[type(message)]
+        kind = type(message)
+        if kind in _TO_VOTERS and not self.is_voter:
+            self._ignore("not_a_voter")  # a misconfigured peer: a non-voter never votes
+            return
+        if kind in _FROM_VOTERS and message.sender not in self.voters:
+            self._ignore("not_a_voter")  # only committee votes count (safety: majorities of one committee)
+            return
+        handler = _HANDLERS[kind]
         handler(self, message, now)
 
     def _ignore(self, why: str) -> None:
@@ -577,11 +736,15 @@ class ReservationNode:
         own.votes.clear()
         own.queued.clear()
         self._batch.put_own(own.rid, own.record())
-        for peer in self.peers:
-            own.backoff[peer] = self.config.retransmit_after
-            own.due[peer] = now + self.config.retransmit_after
-        self._broadcast(self._release_message(own))
-        if not self.peers:
+        timeout = self._rto()
+        own.due.clear()
+        own.sent_at.clear()
+        for peer in self.voter_peers:
+            own.backoff[peer] = timeout
+            own.due[peer] = now + timeout
+            own.sent_at[peer] = now
+        self._to_voters(self._release_message(own))
+        if not self.voter_peers:
             self._release_acked(own)
 
     def _release_acked(self, own: _Own) -> None:
@@ -613,6 +776,7 @@ class ReservationNode:
         if msg.grant <= own.relinquished.get(voter, -1):
             self._send(voter, Relinquish(self.node_id, self._clock, self._incarnation, own.rid, msg.grant))
             return
+        self._rtt_sample(own, voter, now)
         own.votes[voter] = max(msg.grant, own.votes.get(voter, -1))
         own.queued.pop(voter, None)
         if len(own.votes) >= self.quorum:
@@ -628,6 +792,7 @@ class ReservationNode:
         voter = msg.sender
         if own is None or own.state != "pending" or voter in own.votes:
             return
+        self._rtt_sample(own, voter, now)
         own.queued[voter] = msg.blockers
         if voter != self.node_id:
             own.due[voter] = max(own.due.get(voter, now), now + self.config.requery_after)
@@ -646,13 +811,14 @@ class ReservationNode:
             self.counters["yielded"] += 1
             self._send(voter, Relinquish(self.node_id, self._clock, self._incarnation, own.rid, msg.grant))
             if voter != self.node_id:
-                own.backoff[voter] = self.config.retransmit_after
+                own.backoff[voter] = self._rto()
                 own.due[voter] = now + self.config.requery_after
 
     def _on_release_ack(self, msg: ReleaseAck, now: float) -> None:
         own = self._own_request(msg.rid)
         if own is None or not own.release_out or msg.keep != own.keep:
             return
+        self._rtt_sample(own, msg.sender, now)
         own.acked.add(msg.sender)
         if own.acked.issuperset(self._required_acks()):
             self._release_acked(own)
@@ -678,19 +844,22 @@ class ReservationNode:
         on_path = {b.courier for b in msg.path}
         if self.node_id in on_path or len(msg.path) >= min(len(self.roster), MAX_PATH):
             return
-        # Edge chasing forwards each initiator's probe round once per node: at most N² probes per round.
-        key = (msg.initiator, msg.path[0].rid)
-        if now - self._probes_forwarded.get(key, float("-inf")) < self.config.deadlock_after / 2:
-            return
-        self._probes_forwarded[key] = now
+        # A pending target waits itself; a held one is kept until this courier's pending requests are granted (a
+        # courier that holds and waits for nothing ends the probe here).
+        waiting = [target] if target.state == "pending" else [o for o in self._own.values() if o.state == "pending"]
+        for own in waiting:
+            self._refresh_local_blockers(own)
+            # Edge chasing forwards each round of an initiator's probe once per waiting request of this node (rounds
+            # are at least deadlock_after apart): at most one message per wait-for edge and round.
+            key = (msg.initiator, msg.path[0].rid, own.rid)
+            if now - self._probes_forwarded.get(key, float("-inf")) < self.config.deadlock_after / 2:
+                continue
+            self._probes_forwarded[key] = now
+            path = (*msg.path, Blocker(self.node_id, own.rid, own.ts))
+            self._send_probes(own, msg.initiator, path, on_path)
         if len(self._probes_forwarded) > 4 * len(self.roster) ** 2:
             horizon = now - self.config.deadlock_after
             self._probes_forwarded = {k: t for k, t in self._probes_forwarded.items() if t >= horizon}
-        # A pending target waits itself; a held one is kept until this courier's pending requests are granted.
-        waiting = [target] if target.state == "pending" else [o for o in self._own.values() if o.state == "pending"]
-        for own in waiting:
-            path = (*msg.path, Blocker(self.node_id, own.rid, own.ts))
-            self._send_probes(own, msg.initiator, path, on_path)
 
     def _send_probes(self, own: _Own, initiator: str, path: tuple[Blocker, ...], on_path: set[str]) -> None:
         for blocker in sorted(own.blocking(self.node_id), key=lambda b: (b.courier, b.rid)):
@@ -882,7 +1051,7 @@ class ReservationNode:
                 continue
             if grant.inquire_at is None:
                 grant.inquire_at = now
-                grant.inquire_backoff = self.config.retransmit_after
+                grant.inquire_backoff = self._rto()
             if grant.inquire_at <= now:
                 self.counters["inquiries"] += 1
                 self._send(grant.requester, Inquire(self.node_id, self._clock, grant.rid, grant.grant or 0))
@@ -898,23 +1067,33 @@ class ReservationNode:
     def _tick(self, now: float) -> None:
         cfg = self.config
         removed = self._removed()
+        holding = self._holding()
         for own in list(self._own.values()):
             if own.state == "pending":
                 for peer, due in list(own.due.items()):
-                    if peer in own.votes or peer in removed or due > now:
+                    if peer in own.votes or due > now:
                         continue
                     self._send(peer, self._request_message(own))
+                    own.sent_at.pop(peer, None)  # Karn: an answer now may be to either copy, no RTT sample
                     self.counters["retransmits"] += 1
-                    if peer in own.queued:  # it will grant unprompted when it can; re-ask ever more slowly
+                    if peer in removed:  # force-released: it may come back under a new incarnation; ask rarely
+                        own.due[peer] = now + cfg.max_backoff
+                    elif peer in own.queued:  # it will grant unprompted when it can; re-ask ever more slowly
                         interval = max(own.backoff.get(peer, cfg.requery_after), cfg.requery_after)
                         own.backoff[peer] = min(2 * interval, cfg.max_backoff)
                         own.due[peer] = now + interval
                     else:
                         own.due[peer] = now + self._next_interval(own.backoff, peer)
-                blockers = own.blocking_couriers(self.node_id)
-                if blockers and own.probe_at <= now:
-                    own.probe_at = now + cfg.deadlock_after
+                # Only a courier that holds areas while it waits can be on a deadlock cycle as the yielder (see
+                # docs/protocol.md), so only such a request starts probe rounds, backing off to max_probe_interval.
+                if holding and own.probe_at <= now:
+                    self._refresh_local_blockers(own)
+                if holding and own.probe_at <= now and own.blocking_couriers(self.node_id):
+                    own.probe_interval = min(max(own.probe_interval, cfg.deadlock_after), cfg.max_probe_interval)
+                    own.probe_at = now + own.probe_interval
+                    own.probe_interval *= 2
                     if now - own.created >= cfg.deadlock_after:
+                        self.counters["probe_rounds"] += 1
                         path = (Blocker(self.node_id, own.rid, own.ts),)
                         self._send_probes(own, self.node_id, path, {self.node_id})
             elif own.release_out:
@@ -922,6 +1101,7 @@ class ReservationNode:
                     if peer in own.acked or peer in removed or due > now:
                         continue
                     self._send(peer, self._release_message(own))
+                    own.sent_at.pop(peer, None)
                     self.counters["retransmits"] += 1
                     own.due[peer] = now + self._next_interval(own.backoff, peer)
         for op, force in self._forces.items():
@@ -935,6 +1115,9 @@ class ReservationNode:
             self._schedule(now)
 
 
+_DEFERRABLE_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in ("req", "queued", "inquire", "probe"))
+_TO_VOTERS = frozenset({Request, Relinquish, Held, Release})  # handled by a voter only
+_FROM_VOTERS = frozenset({Grant, Queued, Inquire, ReleaseAck})  # counted only from a committee member
 _HANDLERS = {
     Request: ReservationNode._on_request,
     Grant: ReservationNode._on_grant,

@@ -7,7 +7,9 @@ turns ``Granted``/``Refused`` into the results of `NodeRunner.acquire`. Every ot
 introspection and operator queries of the transport (``reservations``, ``fleet``, ``force-release``).
 
 Outputs are recognised by class name (``Send``, ``Granted``, ``Refused``, ``Released``, ``Deadlock``), so the
-runner depends only on the node's documented interface, and a fake node works in tests.
+runner depends only on the node's documented interface, and a fake node works in tests. The voter committee is the
+node's business (``ReservationNode(..., voters=...)``): a ``Send`` to one voter is an ordinary unicast, and the
+snapshot answered to ``reservations`` queries carries the node's ``voters`` and ``quorum``.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ import heapq
 import itertools
 import random
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from minifab.protocol.conflicts import ConflictRelation
@@ -135,8 +135,10 @@ class Cluster:
         net: NetConfig = NetConfig(),
         node_config: NodeConfig | None = None,
         store_factory: Callable[[str], Store] = lambda _: MemoryStore(),
+        voters: Sequence[str] | None = None,
     ) -> None:
         self.roster = list(roster)
+        self.voters = None if voters is None else list(voters)  # the committee (None: every node votes)
         self.conflicts = conflicts
         self.loop = EventLoop()
         self.network = SimNetwork(self.loop, rng, net)
@@ -162,7 +164,9 @@ class Cluster:
         if node in self.nodes or node in self.removed:
             raise SimulationError(f"node {node!r} cannot start: running or removed")
         physically_held = self.crashed_holdings.pop(node, frozenset())
-        instance = ReservationNode(node, self.roster, self.conflicts, self.stores[node], self.node_config)
+        instance = ReservationNode(
+            node, self.roster, self.conflicts, self.stores[node], self.node_config, voters=self.voters
+        )
         self.nodes[node] = instance
         self._handle(node, instance.start(self.loop.now))
         if instance.held != physically_held:
@@ -402,6 +406,7 @@ class SimLog:
     time_to_grant: list[float] = field(default_factory=list)
     grants: int = 0
     deadlocks: int = 0
+    lost_in_crash: int = 0  # requests whose process crashed before their record was persisted (released at restart)
     refused: Counter[str] = field(default_factory=Counter)
 
 
@@ -411,6 +416,7 @@ class ScenarioConfig:
     """One seeded run: cluster shape, faults during ``[0, fault_until]``, then ``settle`` seconds fault-free."""
 
     nodes: tuple[int, int] = (3, 5)  # inclusive range
+    committee: tuple[int, int] | None = None  # voter committee size range (None: every node votes)
     areas: tuple[int, int] = (2, 5)
     conflict_probability: float = 0.35
     net: NetConfig = NetConfig()
@@ -444,6 +450,8 @@ class SimResult:
     crashes: int
     partitions: int
     removed: list[str]
+    voters: int = 0
+    lost_in_crash: int = 0
 
     @property
     def ok(self) -> bool:
@@ -462,7 +470,11 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
     n = rng.randint(*config.nodes)
     roster = [f"n{i}" for i in range(n)]
     relation = random_relation(rng, rng.randint(*config.areas), config.conflict_probability)
-    cluster = Cluster(roster, relation, random.Random(rng.random()), config.net, config.node)
+    voters = None
+    if config.committee is not None:  # drawn only for committee families: the other families' seeds are unchanged
+        low, high = config.committee
+        voters = sorted(rng.sample(roster, rng.randint(min(low, n), min(high, n))))
+    cluster = Cluster(roster, relation, random.Random(rng.random()), config.net, config.node, voters=voters)
     log = SimLog(budget=dict.fromkeys(roster, config.workload.requests_per_courier))
     couriers: dict[str, RandomCourier] = {}
     work_rng = random.Random(rng.random())
@@ -481,6 +493,9 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         courier = RandomCourier(cluster, node, work_rng, config.workload, log)
         couriers[node] = courier
         cluster.start(node)
+        for rid in cluster.nodes[node].ghost_requests:  # died with the crashed process before it was persisted
+            if log.open.pop(rid, None) is not None:
+                log.lost_in_crash += 1
         courier.begin()
 
     def crash(node: str) -> None:
@@ -527,8 +542,13 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         cluster.loop.at(t, lambda sides=sides: cluster.network.partition(sides))
         cluster.loop.at(min(t + span, config.fault_until), cluster.network.heal)
     removed: list[str] = []
-    if fault_rng.random() < config.removal_probability:
-        victim = fault_rng.choice(roster)
+    victim = fault_rng.choice(roster) if fault_rng.random() < config.removal_probability else None
+    if victim is not None and voters is not None and victim in voters and len(voters) - 1 < len(voters) // 2 + 1:
+        # Removing this voter forever would leave no majority of the committee: liveness is then impossible by
+        # design (see docs/protocol.md), so remove a non-voter instead, if there is one.
+        others = [x for x in roster if x not in voters]
+        victim = fault_rng.choice(others) if others else None
+    if victim is not None:
         removed.append(victim)
         when = fault_rng.uniform(0, config.fault_until)
 
@@ -602,14 +622,20 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         crashes=crashes,
         partitions=partitions,
         removed=removed,
+        voters=len(voters) if voters is not None else n,
+        lost_in_crash=log.lost_in_crash,
     )
 
 
-def uncontended_messages(nodes: int, acquisitions: int = 10) -> tuple[float, float]:
-    """Messages per acquisition and per full cycle (with release) for one courier alone on a lossless network."""
+def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None = None) -> tuple[float, float]:
+    """Messages per acquisition and per full cycle (with release) for one courier alone on a lossless network.
+
+    ``voters``: committee size (the last ``voters`` nodes, so the requester ``n0`` is not a voter unless every node
+    is): 2·voters messages per acquisition instead of 2(N−1)."""
     relation = ConflictRelation(["A"])
     roster = [f"n{i}" for i in range(nodes)]
-    cluster = Cluster(roster, relation, random.Random(0), NetConfig(drop=0.0, duplicate=0.0))
+    committee = None if voters is None else roster[nodes - voters :]
+    cluster = Cluster(roster, relation, random.Random(0), NetConfig(drop=0.0, duplicate=0.0), voters=committee)
     for node in roster:
         cluster.start(node)
     acquire = 0
@@ -637,6 +663,10 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     "contended": ScenarioConfig(nodes=(5, 7), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)),
     "lossy": ScenarioConfig(net=NetConfig(drop=0.4, duplicate=0.3, delay_max=0.1), settle=90.0),
     "faulty": ScenarioConfig(crash_rate=6.0, partition_rate=6.0, removal_probability=0.3, fault_until=2.0),
+    "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5)),
+    "committee_contended": ScenarioConfig(
+        nodes=(5, 8), committee=(3, 5), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)
+    ),
 }
 """Named scenario families; ``mixed`` (see :func:`scenario_for`) rotates through them by seed."""
 

@@ -2,8 +2,13 @@
 
 A node collects the changes of one event in a :class:`Batch` and applies it with :meth:`Store.apply` (one atomic,
 synchronous transaction) *before* it hands out any message that depends on it. :class:`SqliteStore` is the durable
-store (stdlib ``sqlite3``, WAL journal, ``synchronous=FULL``); :class:`MemoryStore` has the same interface for the
-simulator, where a "crash" keeps the store object and discards the node.
+store (stdlib ``sqlite3``, WAL journal, ``synchronous=FULL`` by default); :class:`MemoryStore` has the same interface
+for the simulator, where a "crash" keeps the store object and discards the node.
+
+Durability levels of :class:`SqliteStore` (``DURABILITY``): ``"full"`` (default, ``synchronous=FULL``: every commit
+is fsynced, survives power loss and OS crashes) and ``"process"`` (``synchronous=NORMAL`` in WAL mode: commits reach
+the OS before the node replies, fsync only at checkpoints; survives a crash or SIGKILL of the agent process, *not*
+power loss or a kernel crash, after which the last commits may be gone and the safety argument no longer holds).
 """
 
 from __future__ import annotations
@@ -145,15 +150,23 @@ CREATE TABLE IF NOT EXISTS forces (op TEXT PRIMARY KEY, courier TEXT NOT NULL);
 """
 
 
-class SqliteStore:
-    """Durable store: one SQLite file per node, WAL journal, ``synchronous=FULL``; one transaction per batch."""
+DURABILITY = {"full": "FULL", "process": "NORMAL"}
+"""``durability`` of a `SqliteStore` → SQLite ``synchronous`` level (WAL journal in both)."""
 
-    def __init__(self, path: str | Path) -> None:
+
+class SqliteStore:
+    """Durable store: one SQLite file per node, WAL journal, ``synchronous=FULL`` (or ``NORMAL`` with
+    ``durability="process"``, see the module docstring); one transaction per batch."""
+
+    def __init__(self, path: str | Path, durability: str = "full") -> None:
         self.path = str(path)
+        if durability not in DURABILITY:
+            raise ProtocolError(f"{self.path}: durability {durability!r} is not one of {', '.join(sorted(DURABILITY))}")
+        self.durability = durability
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.execute(f"PRAGMA synchronous={DURABILITY[durability]}")
             self._db.executescript(_SCHEMA)
         except sqlite3.Error as error:
             raise ProtocolError(f"{self.path}: cannot open the reservation store: {error}") from None

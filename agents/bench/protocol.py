@@ -10,6 +10,10 @@ scouting off, SQLite store with synchronous writes). Latencies are measured insi
 * throughput: every agent at once loops on its own area; ``grants_per_s`` = all grants / wall time;
 * contended: every agent at once loops on the same area; latency p50/p99 (includes waiting for the others).
 
+Each fleet size runs with every agent a voter and, with ``--voters K`` (K < N), again with a committee of the last K
+agents (the uncontended probers are then non-voters: 2K messages per acquisition); ``--durability full,process``
+repeats every row with the stores at ``synchronous=FULL`` and ``NORMAL``.
+
 `AgentProcess` and `Fleet` (process handling, waiting on output lines with timeouts) are shared with the
 integration tests.
 """
@@ -301,12 +305,18 @@ def bench_one(
     contended_timeout: float = 300.0,
     agent_args: Sequence[str] = (),
     db_dir: Path | None = None,
+    voters: int | None = None,
+    durability: str = "full",
 ) -> dict[str, Any]:
     areas = [f"U{i}" for i in range(size)] + ["X"]
+    committee = committee_of(size, voters)
     t_start = time.monotonic()
+    args = [*agent_args, "--durability", durability]
+    if committee is not None:
+        args += ["--voters", ",".join(committee)]
     with contextlib.ExitStack() as stack:
         workdir = None if db_dir is None else Path(stack.enter_context(tempfile.TemporaryDirectory(dir=db_dir)))
-        fleet = stack.enter_context(Fleet(size, areas=areas, extra=agent_args, workdir=workdir))
+        fleet = stack.enter_context(Fleet(size, areas=areas, extra=args, workdir=workdir))
         fleet.wait_mesh(timeout=30 + 2 * size)
         setup_s = time.monotonic() - t_start
         _progress(size, t_start, "mesh up; warm-up")
@@ -343,8 +353,13 @@ def bench_one(
         c_types = _diff(_message_totals(fleet), before) if contended else {}
         c_messages = sum(c_types.values())
         overlaps = count_overlaps([tuple(iv) for d in contended for iv in d["intervals"]])
+    voter_count = size if committee is None else len(committee)
     return {
         "agents": size,
+        "voters": voter_count,
+        "committee": committee,
+        "durability": durability,
+        "message_bound": 2 * (size - 1) if committee is None else 2 * voter_count,
         "uncontended_ms": {"p50": percentile(latencies, 50), "p99": percentile(latencies, 99), "n": len(latencies)},
         "contended_ms": {"p50": percentile(c_lat, 50), "p99": percentile(c_lat, 99), "n": len(c_lat)},
         "messages_per_acquire": acquire_msgs / grants if grants else float("nan"),
@@ -364,6 +379,13 @@ def bench_one(
     }
 
 
+def committee_of(size: int, voters: int | None) -> list[str] | None:
+    """The committee of a fleet row: the last ``voters`` agents (None: every agent votes)."""
+    if voters is None or voters >= size:
+        return None
+    return [f"n{i:02d}" for i in range(size - voters, size)]
+
+
 def count_overlaps(intervals: Sequence[tuple[float, float]]) -> int:
     """How many holds of one area started before the previous hold ended (must be 0)."""
     ordered = sorted(intervals)
@@ -372,35 +394,49 @@ def count_overlaps(intervals: Sequence[tuple[float, float]]) -> int:
 
 def print_table(rows: Sequence[dict[str, Any]]) -> None:
     header = (
-        f"{'agents':>6} {'unc p50':>8} {'unc p99':>8} {'con p50':>8} {'con p99':>8} "
-        f"{'msg/acq':>8} {'2(N-1)':>7} {'msg/cycle':>9} {'grants/s':>9} {'con g/s':>8} {'con msg/g':>9}"
+        f"{'agents':>6} {'voters':>6} {'durab.':>7} {'unc p50':>8} {'unc p99':>8} {'con p50':>8} {'con p99':>8} "
+        f"{'msg/acq':>8} {'bound':>6} {'msg/cycle':>9} {'grants/s':>9} {'con g/s':>8} {'con msg/g':>9}"
     )
     print(header)
     for r in rows:
         print(
-            f"{r['agents']:>6} {r['uncontended_ms']['p50']:>8.2f} {r['uncontended_ms']['p99']:>8.2f} "
-            f"{r['contended_ms']['p50']:>8.2f} {r['contended_ms']['p99']:>8.2f} {r['messages_per_acquire']:>8.1f} "
-            f"{r['message_bound_2n_minus_2']:>7} {r['messages_per_cycle']:>9.1f} {r['grants_per_s']:>9.1f} "
-            f"{r['contended_grants_per_s']:>8.1f} {r['contended_messages_per_grant']:>9.1f}"
+            f"{r['agents']:>6} {r['voters']:>6} {r['durability']:>7} {r['uncontended_ms']['p50']:>8.2f} "
+            f"{r['uncontended_ms']['p99']:>8.2f} {r['contended_ms']['p50']:>8.2f} {r['contended_ms']['p99']:>8.2f} "
+            f"{r['messages_per_acquire']:>8.1f} {r['message_bound']:>6} {r['messages_per_cycle']:>9.1f} "
+            f"{r['grants_per_s']:>9.1f} {r['contended_grants_per_s']:>8.1f} {r['contended_messages_per_grant']:>9.1f}"
         )
         if r["contended_error"]:
             print(f"       contended phase at N={r['agents']}: {r['contended_error']}")
     print("latencies in ms (request → Granted, measured in the requesting process); msg/acq counts the")
-    print("acquisition path (req, grant, queued, inquire, relinquish, held, probe); msg/cycle adds release+ack.")
-    if len(rows) > 1:
-        first = rows[0]
-        print("cost growth relative to N =", first["agents"])
-        for r in rows[1:]:
+    print("acquisition path (req, grant, queued, inquire, relinquish, held, probe); msg/cycle adds release+ack;")
+    print("bound: 2(N-1) with every agent a voter, 2K for a non-voter with a committee of K.")
+    for label, group in _growth_groups(rows):
+        if len(group) < 2:
+            continue
+        first = group[0]
+        print(f"cost growth with N ({label}), relative to N = {first['agents']}:")
+        for r in group[1:]:
             ratio_n = r["agents"] / first["agents"]
             print(
                 f"  N={r['agents']:>3} (x{ratio_n:.1f}): uncontended p50 x{_ratio(r, first, 'uncontended_ms')}, "
+                f"p99 x{_ratio(r, first, 'uncontended_ms', 'p99')}, contended p50 x{_ratio(r, first, 'contended_ms')}, "
                 f"messages/acquire x{r['messages_per_acquire'] / first['messages_per_acquire']:.1f}, "
                 f"grants/s x{r['grants_per_s'] / first['grants_per_s']:.2f}"
             )
 
 
-def _ratio(row: dict[str, Any], base: dict[str, Any], key: str) -> str:
-    return f"{row[key]['p50'] / base[key]['p50']:.1f}" if base[key]["p50"] else "n/a"
+def _growth_groups(rows: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[str, Any]]]]:
+    """Rows grouped by configuration (all voters / committee of K, durability), in order of N."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        kind = "all voters" if r["voters"] == r["agents"] else f"committee of {r['voters']}"
+        groups.setdefault((kind, r["durability"]), []).append(r)
+    return [(f"{kind}, durability {dur}", sorted(g, key=lambda r: r["agents"])) for (kind, dur), g in groups.items()]
+
+
+def _ratio(row: dict[str, Any], base: dict[str, Any], key: str, q: str = "p50") -> str:
+    value, ref = row[key][q], base[key][q]
+    return f"{value / ref:.1f}" if ref and value == value and ref == ref else "n/a"
 
 
 def _no_nan(value: Any) -> Any:
@@ -427,6 +463,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--db-dir", type=Path, help="folder of the agents' SQLite stores (default: a temporary folder on disk)"
     )
+    parser.add_argument(
+        "--voters",
+        type=int,
+        default=5,
+        metavar="K",
+        help="also run every fleet larger than K with a committee of K voters (default 5; 0: all voters only)",
+    )
+    parser.add_argument(
+        "--durability",
+        default="full",
+        help="comma-separated store durabilities to run: full (fsync each commit), process (default: full)",
+    )
     parser.add_argument("--json", type=Path, help="write the rows as JSON to this file")
     parser.set_defaults(func=run)
 
@@ -440,20 +488,30 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--agents {args.agents!r}: each size must be 1..64")
     if args.db_dir is not None and not args.db_dir.is_dir():
         raise InputError(f"--db-dir {args.db_dir}: not a folder")
+    if args.voters < 0:
+        raise InputError(f"--voters {args.voters}: the committee size is 0 (all voters only) or more")
+    durabilities = [d.strip() for d in args.durability.split(",") if d.strip()]
+    if not durabilities or any(d not in ("full", "process") for d in durabilities):
+        raise InputError(f"--durability {args.durability!r}: expected a comma-separated list of full, process")
     rows = []
-    for size in sizes:
-        print(f"bench protocol: {size} agents ...", flush=True)
-        rows.append(
-            bench_one(
-                size,
-                samples=args.samples,
-                contended_count=max(1, round(args.contended / size)),
-                throughput_count=args.throughput,
-                contended_timeout=args.contended_timeout,
-                agent_args=[] if args.retransmit_ms is None else ["--retransmit-ms", str(args.retransmit_ms)],
-                db_dir=args.db_dir,
-            )
-        )
+    for durability in durabilities:
+        for size in sizes:
+            for voters in [None] + ([args.voters] if 0 < args.voters < size else []):
+                label = "all voters" if voters is None else f"committee of {voters}"
+                print(f"bench protocol: {size} agents, {label}, durability {durability} ...", flush=True)
+                rows.append(
+                    bench_one(
+                        size,
+                        samples=args.samples,
+                        contended_count=max(1, round(args.contended / size)),
+                        throughput_count=args.throughput,
+                        contended_timeout=args.contended_timeout,
+                        agent_args=[] if args.retransmit_ms is None else ["--retransmit-ms", str(args.retransmit_ms)],
+                        db_dir=args.db_dir,
+                        voters=voters,
+                        durability=durability,
+                    )
+                )
     print_table(rows)
     if any(r["contended_overlaps"] for r in rows):
         print("SAFETY VIOLATION: overlapping holds of the shared area", file=sys.stderr)

@@ -57,6 +57,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--multicast", action="store_true", help="turn multicast scouting on (LAN)")
     parser.add_argument("--db", type=Path, required=True, help="SQLite file of this node's durable state")
     parser.add_argument(
+        "--voters",
+        help="comma-separated voter committee, a subset of --roster, the same on every node (default: every node)",
+    )
+    parser.add_argument(
+        "--durability",
+        choices=["full", "process"],
+        default="full",
+        help="full: fsync every commit (default); process: synchronous=NORMAL, survives process crashes only",
+    )
+    parser.add_argument(
         "--retransmit-ms", type=float, help="first retransmission of an unanswered message (node default if unset)"
     )
     parser.add_argument("--acquire-timeout", type=float, default=60.0, help="seconds before a request is withdrawn")
@@ -96,20 +106,43 @@ def load_conflicts(path: Path | None, pairs: list[str], extra_areas: list[str] =
     return ConflictRelation(areas=areas, pairs=all_pairs)
 
 
+def parse_voters(spec: str | None, roster: list[str]) -> tuple[str, ...] | None:
+    """``--voters a,b,c``: the committee, checked against the roster (``None``: every roster node votes)."""
+    if spec is None:
+        return None
+    voters = [check_name(v.strip(), "--voters entry") for v in spec.split(",") if v.strip()]
+    if not voters:
+        raise InputError(f"--voters {spec!r}: name at least one voter")
+    if len(set(voters)) != len(voters):
+        raise InputError(f"--voters {spec!r}: a voter appears twice")
+    strangers = sorted(set(voters) - set(roster))
+    if strangers:
+        raise InputError(f"--voters {spec!r}: {', '.join(strangers)} not in --roster")
+    return tuple(voters)
+
+
 def build_node(
-    node_id: str, roster: list[str], conflicts: ConflictRelation, db: Path, retransmit_ms: float | None = None
+    node_id: str,
+    roster: list[str],
+    conflicts: ConflictRelation,
+    db: Path,
+    retransmit_ms: float | None = None,
+    voters: tuple[str, ...] | None = None,
+    durability: str = "full",
 ) -> Any:
     """The core's `ReservationNode` over a durable `SqliteStore`."""
     from minifab.protocol.node import NodeConfig, ReservationNode
     from minifab.protocol.store import SqliteStore
 
-    config = NodeConfig() if retransmit_ms is None else NodeConfig(retransmit_after=retransmit_ms / 1000)
+    config = NodeConfig(voters=voters)
+    if retransmit_ms is not None:
+        config = NodeConfig(retransmit_after=retransmit_ms / 1000, voters=voters)
 
     try:
         db.parent.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"--db {db}: cannot create its folder: {error.strerror}") from None
-    return ReservationNode(node_id, roster, conflicts, SqliteStore(db), config)
+    return ReservationNode(node_id, roster, conflicts, SqliteStore(db, durability), config)
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -317,7 +350,8 @@ async def serve(args: argparse.Namespace) -> int:
         connect=parse_endpoints(args.connect, "--connect"),
         multicast_scouting=args.multicast,
     )
-    node = build_node(node_id, roster, conflicts, args.db, args.retransmit_ms)
+    voters = parse_voters(args.voters, roster)
+    node = build_node(node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability)
     transport = CountingTransport(args.factory, node_id, roster, settings)
     runner = NodeRunner(node, transport)
     agent = Agent(runner, roster, args.acquire_timeout)
@@ -326,7 +360,7 @@ async def serve(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, agent.done.set)
     await runner.start()
-    emit("ready", node=node_id, held=to_jsonable(getattr(node, "held", [])))
+    emit("ready", node=node_id, held=to_jsonable(getattr(node, "held", [])), voters=list(node.voters))
     stdin_task = asyncio.ensure_future(read_stdin(agent))
     try:
         await agent.done.wait()

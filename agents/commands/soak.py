@@ -1,9 +1,9 @@
 """`minifab soak protocol --seeds N [--json OUT]`: the seeded fault simulation of the reservation protocol, at length.
 
-Every seed builds a small cluster (3–7 agents) on a simulated network that drops, duplicates, reorders and delays
-messages and partitions the peers, crashes and restarts agents (and sometimes removes one for an operator
-force-release); the safety invariant is checked after every event and liveness at the end. Prints the violations
-(must be 0) and the time-to-grant figures; exits 1 if any seed failed.
+Every seed builds a small cluster (3–9 agents; in the committee families with a voter committee of 1–5) on a
+simulated network that drops, duplicates, reorders and delays messages and partitions the peers, crashes and restarts
+agents (and sometimes removes one for an operator force-release); the safety invariant is checked after every event
+and liveness at the end. Prints the violations (must be 0) and the time-to-grant figures; exits 1 if any seed failed.
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     violations = 0
     failing: list[dict[str, object]] = []
     times: list[float] = []
-    grants = requests = messages = acquire_messages = deadlocks = events = 0
+    grants = requests = messages = acquire_messages = deadlocks = events = lost_in_crash = 0
     refused: dict[str, int] = {}
     per_family: dict[str, dict[str, float]] = {}
     for seed in range(args.first_seed, args.first_seed + args.seeds):
@@ -78,17 +78,20 @@ def run(args: argparse.Namespace) -> int:
         messages += result.messages
         acquire_messages += result.acquire_messages
         deadlocks += result.deadlocks
+        lost_in_crash += result.lost_in_crash
         events += result.events
         for reason, count in result.refused.items():
             refused[reason] = refused.get(reason, 0) + count
     uncontended = []
-    for agents in (3, 5, 10):
-        acquire, cycle = uncontended_messages(agents)
+    for agents, voters in ((3, None), (5, None), (10, None), (10, 5), (30, 5)):
+        acquire, cycle = uncontended_messages(agents, voters=voters)
         uncontended.append(
             {
                 "agents": agents,
+                "voters": agents if voters is None else voters,
                 "messages_per_acquire": acquire,
                 "bound_2n_minus_2": 2 * (agents - 1),
+                "bound": 2 * (agents - 1) if voters is None else 2 * voters,
                 "messages_per_cycle": cycle,
             }
         )
@@ -104,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         "grants": grants,
         "refused": refused,
         "deadlocks_reported": deadlocks,
+        "lost_in_crash": lost_in_crash,
         "worst_time_to_grant_s": max(times, default=0.0),
         "median_time_to_grant_s": statistics.median(times) if times else 0.0,
         "p99_time_to_grant_s": _percentile(times, 0.99),
@@ -126,14 +130,16 @@ def run(args: argparse.Namespace) -> int:
         f"{report['messages_per_acquisition']:.1f} (all messages per grant {report['messages_per_grant_total']:.1f}); "
         f"deadlocks reported {deadlocks}"
     )
+    print(f"  requests lost with their crashed process before being persisted (released at restart): {lost_in_crash}")
     for row in uncontended:
+        bound = "2(N-1)" if row["voters"] == row["agents"] else f"2K, K = {row['voters']} voters,"
         print(
             f"  uncontended, {row['agents']} agents: {row['messages_per_acquire']:.0f} messages per acquisition "
-            f"(bound 2(N-1) = {row['bound_2n_minus_2']}), {row['messages_per_cycle']:.0f} with the release"
+            f"(bound {bound} = {row['bound']}), {row['messages_per_cycle']:.0f} with the release"
         )
     for family, stats in sorted(per_family.items()):
         print(
-            f"  {family:>9}: {stats['seeds']:.0f} seeds, {stats['violations']:.0f} violations, "
+            f"  {family:>19}: {stats['seeds']:.0f} seeds, {stats['violations']:.0f} violations, "
             f"{stats['liveness_failures']:.0f} liveness failures, worst time to grant "
             f"{stats.get('worst_time_to_grant_s', 0.0):.3f} s"
         )

@@ -168,6 +168,9 @@ def test_restart_keeps_holdings_and_voter_grants_and_withdraws_pending(manual) -
     cluster.deliver_all()
     pending = cluster.request("x", {"C"})
     cluster.wire.clear()  # lost before anyone heard it
+    assert pending not in cluster.stores["x"].load().own  # its record is written lazily...
+    cluster.take("x", cluster.nodes["x"].flush(cluster.now))
+    assert cluster.stores["x"].load().own[pending]["state"] == "pending"  # ...or on flush
     votes_before = cluster.nodes["y"].voter_grants()
     cluster.crash("x")
     cluster.crash("y")
@@ -362,7 +365,10 @@ def test_sqlite_backed_node_restores_votes_and_holdings(tmp_path) -> None:
     echoes = {n: node.start(1.0) for n, node in reopened.items()}
     assert reopened["x"].held == {"A"} and reopened["x"].incarnation == 2
     assert all(rid in node.voter_grants() for node in reopened.values())
-    assert all(decode(o.data).TAG == "grant" for n in ("y", "z") for o in echoes[n])  # reconciliation echo
+    echoed = [decode(o.data) for n in ("y", "z") for o in echoes[n]]
+    assert [m.rid for m in echoed if m.TAG == "grant"] == [rid, rid]  # reconciliation echo
+    # plus one release of the last reserved, never persisted request id (ghost release), nothing else
+    assert {m.TAG for m in echoed} == {"grant", "release"}
     for node in reopened.values():
         node.store.close()
 
@@ -377,7 +383,122 @@ def test_no_output_escapes_an_uncommitted_event() -> None:
     node = ReservationNode("x", XYZ, RELATION, MemoryStore())
     node.start(0.0)
     node.store = FailingStore()
-    with pytest.raises(OSError, match="disk full"):
-        node.request(["A"], 0.0)
+    _, out = node.request(["A"], 0.0)  # only a Request leaves: its record's commit is deferred
+    assert {decode(o.data).TAG for o in out} == {"req"}
+    with pytest.raises(OSError, match="disk full"):  # a vote for y must be on disk before it leaves: it fails
+        node.receive(encode(Request("y", 1, 1, 0, 1, frozenset({"C"}), 0)), "y", 0.0)
     with pytest.raises(ProtocolError, match="store failure"):
         node.tick(1.0)
+
+
+# ------------------------------------------------------------------------------------------------ committee
+ROSTER5 = ["a", "b", "c", "d", "e"]
+COMMITTEE = ("b", "c", "d")
+
+
+def test_committee_of_voters_grants_a_non_voter_with_two_messages_per_voter(manual) -> None:
+    cluster = manual(ROSTER5, RELATION, NodeConfig(voters=COMMITTEE))
+    rid = cluster.request("a", {"A"})  # a is not a voter
+    assert sorted(w.to for w in cluster.wire) == list(COMMITTEE)  # only the committee hears the request
+    cluster.deliver_all()
+    assert granted(cluster, "a") == [Granted(rid, frozenset({"A"}))]
+    assert sum(n.counters["sent"] for n in cluster.nodes.values()) == 2 * len(COMMITTEE)
+    assert cluster.nodes["a"].quorum == 2 and cluster.nodes["a"].voter_grants() == {}
+    rid_b = cluster.request("b", {"C"})  # a voter requests: its own vote is local
+    cluster.deliver_all()
+    assert granted(cluster, "b")[-1].request_id == rid_b
+    cluster.take("a", cluster.nodes["a"].release({"A"}, cluster.now))
+    cluster.deliver_all()
+    assert all(rid not in cluster.nodes[v].voter_grants() for v in COMMITTEE)
+    assert cluster.nodes["a"].snapshot()["releasing"] == []  # every voter acknowledged, non-voters not needed
+
+
+def test_committee_minority_never_grants_even_with_every_non_voter_connected(manual) -> None:
+    cluster = manual(ROSTER5, RELATION, NodeConfig(voters=COMMITTEE))
+    cluster.request("a", {"A"})
+    for _ in range(20):
+        cluster.drop(lambda w: w.to in ("c", "d") or w.sender in ("c", "d"))  # only voter b is reachable
+        cluster.deliver_all()
+        cluster.tick_all(0.5)
+    assert granted(cluster, "a") == [] and cluster.nodes["a"].held == frozenset()
+
+
+def test_votes_of_non_voters_are_never_counted(manual) -> None:
+    cluster = manual(ROSTER5, RELATION, NodeConfig(voters=COMMITTEE))
+    rid = cluster.request("a", {"A"})
+    cluster.wire.clear()
+    node = cluster.nodes["a"]
+    for fake in ("e", "b"):  # e is not in the committee; one real vote of b is not a majority either
+        node.receive(encode(Grant(fake, 1, rid, 0)), fake, cluster.now)
+    assert node.held == frozenset() and node.counters["ignored_not_a_voter"] == 1
+    out = cluster.nodes["e"].receive(encode(Request("a", 1, 1, 0, 1, frozenset({"A"}), 0)), "a", cluster.now)
+    assert out == [] and cluster.nodes["e"].counters["ignored_not_a_voter"] == 1  # a non-voter never votes
+
+
+def test_voters_argument_and_committee_validation() -> None:
+    node = ReservationNode("a", ROSTER5, RELATION, MemoryStore(), voters=["c", "b", "d"])
+    assert node.voters == COMMITTEE and node.quorum == 2 and not node.is_voter
+    with pytest.raises(ProtocolError, match="not in the roster"):
+        ReservationNode("a", ROSTER5, RELATION, MemoryStore(), NodeConfig(voters=("b", "zz")))
+    with pytest.raises(ProtocolError, match="at least one"):
+        ReservationNode("a", ROSTER5, RELATION, MemoryStore(), voters=[])
+    with pytest.raises(ProtocolError, match="not one string"):
+        ReservationNode("a", ROSTER5, RELATION, MemoryStore(), voters="bcd")
+
+
+# ---------------------------------------------------------------------------------------- probes, timeouts
+def test_waiting_without_holding_never_probes(manual) -> None:
+    """Many couriers waiting for one area, none holding while it waits: no deadlock is possible, no probe sent."""
+    roster = [f"p{i}" for i in range(7)]
+    cluster = manual(roster, ConflictRelation(["X"]), NodeConfig(deadlock_after=0.1))
+    cluster.request("p0", {"X"})
+    cluster.deliver_all()
+    for name in roster[1:]:
+        cluster.request(name, {"X"})
+    cluster.settle(rounds=40)
+    assert sum(n.counters["sent_probe"] for n in cluster.nodes.values()) == 0
+    assert [e for n in roster for e in cluster.events[n] if isinstance(e, Deadlock)] == []
+
+
+def test_retransmission_timeout_adapts_to_the_round_trip(manual) -> None:
+    cluster = manual(XYZ, ConflictRelation(["A", "B"]))
+    node = cluster.nodes["x"]
+    assert node.snapshot()["retransmit_timeout_s"] == pytest.approx(0.05)
+    for _ in range(5):  # every answer takes 0.2 s to come back
+        cluster.request("x", {"A"})
+        for _ in range(len(cluster.wire)):
+            cluster.deliver()  # requests reach the voters
+        cluster.now += 0.2
+        cluster.deliver_all()
+        cluster.take("x", node.release({"A"}, cluster.now))
+        cluster.now += 0.2
+        cluster.deliver_all()
+    timeout = node.snapshot()["retransmit_timeout_s"]
+    assert 0.2 <= timeout <= NodeConfig().max_backoff
+    cluster.request("x", {"B"})
+    cluster.wire.clear()
+    cluster.tick_all(0.19)
+    assert cluster.wire == []  # no early retransmission under a slow round trip
+    fixed = ReservationNode("q", ["q"], RELATION, MemoryStore(), NodeConfig(adaptive_retransmit=False))
+    assert fixed._rto() == NodeConfig().retransmit_after
+
+
+def test_request_lost_before_persisting_is_released_at_restart(manual) -> None:
+    """The own record of a pending request is written lazily: a crash before that releases it everywhere."""
+    cluster = manual(XYZ, RELATION)
+    rid = cluster.request("x", {"A"})
+    assert rid not in cluster.stores["x"].load().own  # not yet on disk: the Request left without a commit
+    assert rid in cluster.nodes["x"].voter_grants()  # nor x's own vote for it (no message depends on it)
+    for _ in range(2):
+        cluster.deliver()  # y and z grant; the grants are lost with x
+    cluster.crash("x")
+    assert all(rid in cluster.nodes[v].voter_grants() for v in ("y", "z"))
+    cluster.boot("x")
+    assert rid in cluster.nodes["x"].ghost_requests and cluster.nodes["x"].held == frozenset()
+    cluster.settle(rounds=5)
+    assert all(cluster.nodes[v].voter_grants() == {} for v in XYZ)
+    rid2 = cluster.request("x", {"A"})
+    assert rid2 != rid and int(rid2.rpartition("#")[2]) > int(rid.rpartition("#")[2])  # ids never reused
+    cluster.deliver_all()
+    assert granted(cluster, "x")[-1].request_id == rid2
+    assert cluster.stores["x"].load().own[rid2]["state"] == "held"  # held is on disk before Granted

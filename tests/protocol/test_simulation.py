@@ -30,12 +30,31 @@ def test_default_scenario_is_safe_and_live(start: int) -> None:
     assert sum(r.crashes for r in results) > 0 and sum(r.partitions for r in results) > 0  # ...under faults
 
 
-@pytest.mark.parametrize(("family", "seeds"), [("clean", 40), ("lossy", 40), ("faulty", 60), ("contended", 25)])
+FAMILY_SEEDS = [
+    ("clean", 40),
+    ("lossy", 40),
+    ("faulty", 60),
+    ("contended", 25),
+    ("committee", 120),
+    ("committee_contended", 30),
+]
+
+
+@pytest.mark.parametrize(("family", "seeds"), FAMILY_SEEDS)
 def test_other_scenario_families_are_safe_and_live(family: str, seeds: int) -> None:
     results, bad = _failures(range(10_000, 10_000 + seeds), SCENARIOS[family])
     assert bad == []
-    if family == "contended":
+    if family in ("contended", "committee_contended"):
         assert sum(r.deadlocks for r in results) > 0  # hold-and-wait cycles happen and get resolved
+    if family.startswith("committee"):
+        sizes = {(r.voters, r.nodes) for r in results}
+        assert any(v < n for v, n in sizes)  # real committees (non-voters present), of several sizes
+        assert len({v for v, _ in sizes}) >= 3
+        assert sum(r.crashes for r in results) > 0 and sum(len(r.removed) for r in results) > 0
+
+
+def test_ci_runs_at_least_2000_seeds() -> None:
+    assert DEFAULT_SEEDS + sum(seeds for _, seeds in FAMILY_SEEDS) >= 2000 and DEFAULT_SEEDS >= 2000
 
 
 def test_runs_are_deterministic() -> None:
@@ -60,6 +79,13 @@ def test_uncontended_cost_is_two_messages_per_peer() -> None:
         acquire, cycle = uncontended_messages(nodes)
         assert acquire == 2 * (nodes - 1)
         assert cycle == 4 * (nodes - 1)  # with the release and its acknowledgements
+
+
+def test_uncontended_cost_with_a_committee_is_two_messages_per_voter() -> None:
+    for nodes, voters in ((10, 3), (10, 5), (30, 5), (30, 7)):
+        acquire, cycle = uncontended_messages(nodes, voters=voters)  # the requester is not a voter
+        assert acquire == 2 * voters and cycle == 4 * voters
+    assert uncontended_messages(10, voters=10) == (18.0, 36.0)
 
 
 def test_mixed_profile_rotates_families() -> None:
@@ -122,6 +148,51 @@ def test_adversarial_schedules_never_break_safety(manual, actions) -> None:
             for i, (courier_a, areas_a) in enumerate(grants):
                 for courier_b, areas_b in grants[i + 1 :]:
                     assert courier_a == courier_b or not ADV_RELATION.sets_conflict(areas_a, areas_b)
+
+
+COMMITTEE_RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
+
+
+@settings(max_examples=80, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ACTIONS)
+def test_adversarial_schedules_never_break_safety_with_a_committee(manual, actions) -> None:
+    """Same adversary, four couriers, committee {x, y, z}: w only requests."""
+    from minifab.protocol.node import NodeConfig
+
+    cluster = manual(["w", "x", "y", "z"], COMMITTEE_RELATION, NodeConfig(voters=("x", "y", "z")))
+    crashed: dict[str, frozenset[str]] = {}
+    for action, index, node, areas in actions:
+        node = "w" if index % 4 == 0 else node
+        live = node in cluster.nodes
+        if action in ("deliver", "dup", "drop") and cluster.wire:
+            i = index % len(cluster.wire)
+            if action == "dup":
+                cluster.wire.append(cluster.wire[i])
+            elif action == "drop":
+                cluster.wire.pop(i)
+            else:
+                cluster.deliver(i)
+        elif action == "tick":
+            cluster.tick_all(0.03 * (index % 5))
+        elif action == "request" and live:
+            cluster.request(node, set(areas))
+        elif action == "release" and live:
+            cluster.take(node, cluster.nodes[node].release(cluster.nodes[node].held, cluster.now))
+        elif action == "withdraw" and live:
+            for rid in list(cluster.nodes[node].pending_requests()):
+                cluster.take(node, cluster.nodes[node].withdraw(rid, cluster.now))
+        elif action == "crash":
+            if live:
+                crashed[node] = cluster.nodes[node].held
+                cluster.crash(node)
+            else:
+                cluster.boot(node)
+                assert cluster.nodes[node].held == crashed.pop(node)
+        holdings = {n: inst.held for n, inst in cluster.nodes.items()} | crashed
+        for a, held_a in holdings.items():
+            for b, held_b in holdings.items():
+                assert a == b or not COMMITTEE_RELATION.sets_conflict(held_a, held_b), (a, held_a, b, held_b)
+        assert cluster.nodes.get("w") is None or cluster.nodes["w"].voter_grants() == {}
 
 
 def test_simnet_is_library_code() -> None:

@@ -13,7 +13,10 @@ def test_soak_protocol_prints_and_writes_json(tmp_path, capsys) -> None:
     report = json.loads(out.read_text())
     assert report["seeds"] == 10 and report["violations"] == 0 and report["liveness_failures"] == 0
     assert report["worst_time_to_grant_s"] >= report["median_time_to_grant_s"] > 0
-    assert [row["messages_per_acquire"] for row in report["uncontended"]] == [4, 8, 18]
+    assert [row["messages_per_acquire"] for row in report["uncontended"]] == [4, 8, 18, 10, 10]
+    shapes = [(row["agents"], row["voters"]) for row in report["uncontended"]]
+    assert shapes == [(3, 3), (5, 5), (10, 10), (10, 5), (30, 5)]
+    assert all(row["messages_per_acquire"] <= row["bound"] for row in report["uncontended"])
     assert sum(p["seeds"] for p in report["per_profile"].values()) == 10
 
 

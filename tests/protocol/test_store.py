@@ -65,6 +65,15 @@ def test_sqlite_is_wal_and_synchronous_full(tmp_path) -> None:
     store.close()
 
 
+def test_process_durability_is_wal_and_synchronous_normal(tmp_path) -> None:
+    store = SqliteStore(tmp_path / "n.sqlite", durability="process")
+    assert store._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert store._db.execute("PRAGMA synchronous").fetchone()[0] == 1  # NORMAL
+    store.close()
+    with pytest.raises(ProtocolError, match="durability 'none'"):
+        SqliteStore(tmp_path / "m.sqlite", durability="none")
+
+
 def test_failed_batch_is_rolled_back(tmp_path) -> None:
     store = SqliteStore(tmp_path / "n.sqlite")
     good = Batch()

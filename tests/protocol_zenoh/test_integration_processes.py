@@ -119,3 +119,33 @@ def test_partitioned_minority_never_grants(tmp_path):
             assert answer["event"] == "timeout", f"{agent.node_id} on the minority side got {answer}"
             snap = agent.request("snapshot", "snapshot", 10)["snapshot"]
             assert snap["held"] == []
+
+
+def test_committee_contention_and_committee_minority(tmp_path):
+    """Five agents, committee n02..n04: holds of one area never overlap, non-voters send 2 messages per voter;
+    with two committee members cut off (n03, n04 alone) nobody on the other side can ever be granted."""
+    voters = ["--voters", "n02,n03,n04"]
+    rounds = 5
+    for sub in ("one", "two"):
+        (tmp_path / sub).mkdir()
+    with Fleet(5, areas=["A", "B"], workdir=tmp_path / "one", extra=voters) as fleet:
+        fleet.wait_mesh(30)
+        assert all(agent.wait("ready", 10)["voters"] == ["n02", "n03", "n04"] for agent in fleet.agents)
+        marks = [agent.mark() for agent in fleet.agents]
+        for agent in fleet.agents:
+            agent.send(f"loop c A {rounds} 2")
+        done = [agent.wait("loop_done", 60, mark) for agent, mark in zip(fleet.agents, marks, strict=True)]
+        non_voter = fleet.agents[0]
+        snapshot = non_voter.request("snapshot", "snapshot")["snapshot"]
+        assert snapshot["voters"] == ["n02", "n03", "n04"] and snapshot["voter_grants"] == []
+    intervals = [tuple(iv) for d in done for iv in d["intervals"]]
+    assert all(d["failures"] == 0 for d in done) and len(intervals) == 5 * rounds
+    assert count_overlaps(intervals) == 0, "two agents held area A at the same time"
+    groups = [[0, 1, 2], [3, 4]]  # the big side holds only one voter of three
+    extra = [*voters, "--acquire-timeout", "1.5"]
+    with Fleet(5, areas=["A"], workdir=tmp_path / "two", groups=groups, extra=extra) as fleet:
+        fleet.wait_mesh(30)
+        agent = fleet.agents[0]
+        answer = agent.request("acquire m A", "timeout", 20)
+        assert answer["tag"] == "m"
+        assert not agent.seen(lambda e: e.get("event") == "granted")
