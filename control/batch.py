@@ -316,12 +316,16 @@ class BatchController:
             push = (self.L.T @ pushes if self.L.ndim == 2 else np.sum(self.L * pushes[:, None, :], axis=0)) / count
             u_over = np.where(finite, u_over, push)
         brake = ~((zeta >= 0.0) & (zeta <= 1.0))
-        ups_v = self.upsilon_t(v)
-        brake_on = brake & (ups_v > 0.0)
+        # −ẋ/Υ(ẋ) on ẋ/‖ẋ‖∞ (as the scalar law): a tiny ẋ cannot overflow into inf·0 = NaN.
+        m = np.max(np.abs(v), axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vn = np.where(m > 0.0, v / np.where(m > 0.0, m, 1.0), 0.0)
+        ups_n = self.upsilon_t(vn)
+        brake_on = brake & (m > 0.0)
         sigma_b = np.where(brake_on, 1.0 - sigma_a, 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
-            g = np.where(brake_on, sigma_b / ups_v, 0.0)
-        u_brake = ua - g * v
+            g = np.where(brake_on, sigma_b / np.where(brake_on, ups_n, 1.0), 0.0)
+        u_brake = ua - g * vn
         # Steering (28)–(30).
         V = self.Vt
         us = -w

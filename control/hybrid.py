@@ -294,14 +294,17 @@ class HybridController:
         sigma_b = sigma_s = 0.0
         if not 0.0 <= zeta <= 1.0:
             # Braking (26)–(27): −ẋ/Υ(ẋ) with all remaining capacity.
-            ups_v = self.upsilon(v)
-            if ups_v > 0.0:
+            # −ẋ/Υ(ẋ) computed on ẋ/‖ẋ‖∞, so a tiny (even subnormal) ẋ cannot overflow 1/Υ(ẋ) into inf·0 = NaN.
+            m = max(abs(v[0]), abs(v[1]), abs(v[2]))
+            if m > 0.0:
+                vn = (v[0] / m, v[1] / m, v[2] / m)
+                ups_n = self.upsilon(vn)
                 sigma_b = 1.0 - sigma_a
-                g = sigma_b / ups_v
-                if g > self.deadbeat_gain:  # one control period would reverse ẋ: brake to rest, no further
-                    g = self.deadbeat_gain
-                    sigma_b = g * ups_v
-                u = [u[0] - g * v[0], u[1] - g * v[1], u[2] - g * v[2]]
+                g = sigma_b / ups_n
+                if g > self.deadbeat_gain * m:  # one control period would reverse ẋ: brake to rest, no further
+                    g = self.deadbeat_gain * m
+                    sigma_b = g * ups_n
+                u = [u[0] - g * vn[0], u[1] - g * vn[1], u[2] - g * vn[2]]
         else:
             # Steering (28)–(31): reduce the velocity normal to v̂ (Euclidean, or in the V metric).
             us = (-w[0], -w[1], -w[2])

@@ -155,3 +155,13 @@ def test_deadbeat_caps_at_one_khz():
     w_next = np.array(w) + dt * u - (u @ vh) / (vh @ vh) * dt * vh
     assert np.linalg.norm(w_next) <= np.linalg.norm(w) + 1e-12
     assert out.sigma_s <= 1 / dt + 1e-9
+
+
+@pytest.mark.parametrize("tiny", [1.1125369292536007e-308, 5e-324, 1e-200])
+def test_braking_a_vanishing_velocity_is_finite(tiny):
+    """Found by hypothesis: −ẋ/Υ(ẋ) overflowed for a subnormal ẋ (inf·0 = NaN)."""
+    h = HybridController(CERT)
+    x = (0.05, 0.0, 0.0)
+    out = h._join(x, (tiny, 0.0, 0.0), h.betas(x))  # moving away from the goal: ζ < 0, braking
+    assert all(math.isfinite(c) for c in out.u)
+    assert out.upsilon <= 1.0 + 1e-12
