@@ -15,9 +15,19 @@ Rules (issue 6):
 * Hand over (sequential composition, Burridge–Rizzi–Koditschek) only when A_{i+1} is held **and** the state lies in
   A_{i+1}'s controller domain (`HybridController.in_domain`: Φ_J's (3), (5), Σδ_i < 1 or Φ_V's); then release A_i at
   once: the new controller's invariance keeps the footprint inside A_{i+1}.
-* Deadlocks: the yielder named by the protocol withdraws its request and, once at rest, re-routes avoiding the areas
-  others hold or wait for, else retreats into a free neighbouring area, else backs off for a seeded random time and
-  asks again. A retreat ends at rest; the mission is planned again from there.
+* Deadlocks (`Deadlock` names the cycle and the yielder, the youngest request): a member yields — withdraws its
+  request and, once at rest, re-routes avoiding the areas others hold or wait for, else retreats into a free
+  neighbouring area, else backs off for a seeded random time and asks again — when it is the named yielder, when
+  the area it waits for is *held* by another courier (its waiting request would only block the occupant's way
+  out: the protocol serves older waiting requests first), or when it sees the same cycle again. A retreat ends at
+  rest; after a seeded random pause the mission is planned again from there.
+* Patience: a courier at rest waiting for one area longer than a seeded random patience (`BrainConfig.patience`)
+  re-routes if a route avoiding that area and the areas next to other couriers exists (else it keeps its request,
+  and its seniority, and waits on). Plans avoid areas next to other couriers when a route around them exists.
+* Idle: a courier without a next mission drives to a parking station (`park…`, one per courier by id) if the layout
+  has one, so that it does not sit on a through-route forever.
+* Occupancy (what other couriers hold and wait for) comes with a `Deadlock` and, if the runtime sets
+  ``occupancy_source`` (e.g. from its node's voter state), at every planning decision.
 * Restart: `start(t, x, v, held)` with the node's persisted holdings finds the held area whose domain holds x, releases
   the other held areas (the footprint is inside that one) and carries on with the mission it is given.
 * The control step never waits: `step` only reads the brain's state and returns actions for the runtime to send.
@@ -106,6 +116,10 @@ class BrainConfig:
     rest_speed: float = 1e-3
     retreat: bool = True
     reroute: bool = True
+    patience: tuple[float, float] = (2.0, 4.0)  # s at rest waiting for one area before trying another way
+    retreat_pause: tuple[float, float] = (0.5, 1.5)  # s parked after a retreat before planning again
+    plan_around: bool = True  # plans avoid areas next to other couriers when a route around them exists
+    park: bool = True  # idle couriers drive to a parking station ("park…") if the layout has one
 
 
 @dataclass(frozen=True)
@@ -169,8 +183,16 @@ class CourierBrain:
         self.controller: HybridController | None = None
         self._deadlock_cycles: dict[str, tuple[str, ...]] = {}  # request area -> cycle, until resolved
         self.stats = {"missions": 0, "handovers": 0, "stops": 0, "deadlocks": 0, "yields": 0, "reroutes": 0,
-                      "retreats": 0, "backoffs": 0, "longest_stop_s": 0.0}
+                      "retreats": 0, "backoffs": 0, "impatient": 0, "parks": 0, "longest_stop_s": 0.0,
+                      "longest_mission_s": 0.0}
         self._stop_since: float | None = None
+        self.mission_since: float | None = None  # start of the current mission (None: none open)
+        self.parking = False  # driving to its parking station (no mission)
+        self._impatience = 0  # patience periods spent waiting for the current pending area
+        #: Optional ``() -> Occupancy`` set by the runtime: fresh knowledge of the others for planning decisions.
+        self.occupancy_source = None
+        parks = sorted(s.id for s in layout.stations if s.id.startswith("park"))
+        self.park_station = parks[zlib.crc32(courier_id.encode()) % len(parks)] if parks else None
 
     # --- queries (also used by the fleet simulation) --------------------------------------------------------
     @property
@@ -292,9 +314,12 @@ class CourierBrain:
         out.records.append(rec.Deadlock(t, self.id, "detected", tuple(item.cycle), item.yielder))
         key = frozenset(item.cycle)
         seen = self._cycles_seen[key] = self._cycles_seen.get(key, 0) + 1
-        # The named yielder yields; a cycle seen again (the yielder could not get out of the way) makes every
-        # member that sees it yield too.
-        if (item.yielder != self.id and seen < 2) or self.pending is None or self.phase != "travel":
+        # The named yielder yields; so does a member waiting for an area another courier holds (its older waiting
+        # request blocks the occupant's way out); a cycle seen again (the yielder could not get out of the way)
+        # makes every member that sees it yield too.
+        if self.pending is None or self.phase != "travel":
+            return out
+        if item.yielder != self.id and seen < 2 and not self._wants_occupied():
             return out
         area = self.pending
         self.stats["yields"] += 1
@@ -337,15 +362,27 @@ class CourierBrain:
             self.stats["stops"] += 1
             if self.yielding:
                 out.extend(self._resolve(t))
+            elif self.pending is not None and self.wake_at is None:
+                self._set_wake(t + self.rng.uniform(*self.config.patience), "patience")
             return out
         plan = self.plan
         self.plan = None
+        if self.parking:  # at its parking station, or out of another courier's way: idle again
+            self.parking = False
+            self.station = plan.target if plan.kind == "mission" else None
+            self.target = None
+            self.phase = "idle"
+            self._idle_watch(t)
+            return out
         if plan.kind == "retreat":  # let the others pass, then plan the mission again from here
             self.target = plan.target
-            self._set_wake(t + self.rng.uniform(*self.config.backoff), "replan")
+            self._set_wake(t + self.rng.uniform(*self.config.retreat_pause), "replan")
             return out
         out.records.append(rec.Mission(t, self.id, "done", plan.target))
         self.stats["missions"] += 1
+        if self.mission_since is not None:
+            self.stats["longest_mission_s"] = max(self.stats["longest_mission_s"], t - self.mission_since)
+            self.mission_since = None
         self.station = plan.target
         self.target = None
         dwell = self.layout.station(plan.target).dwell
@@ -371,6 +408,31 @@ class CourierBrain:
                 out.extend(self._request(t, self.area))
             elif self.phase == "travel" and self.pending is None:
                 out.extend(self._reserve_ahead(t))
+        elif kind == "patience":
+            out.extend(self._impatient(t))
+        elif kind == "idle" and self.phase == "idle":
+            out.extend(self._make_way(t))
+        return out
+
+    def _idle_watch(self, t: float) -> None:
+        if self.occupancy_source is not None:
+            self._set_wake(t + self.rng.uniform(1.0, 2.0), "idle")
+
+    def _make_way(self, t: float) -> BrainOutput:
+        """Idle: if another courier waits for an area next to this one, step aside into a free neighbouring area
+        (an idle courier must not block a through-route forever)."""
+        out = BrainOutput()
+        occupancy = self._fresh_occupancy()
+        mine = self.conflicts.neighbours(self.area)
+        if any(areas & mine for areas in occupancy.wanted.values()):
+            wanted = set().union(*occupancy.wanted.values())
+            blocked = self._blocked(True) | {a for w in wanted for a in self.conflicts.neighbours(w)}
+            retreat = self._retreat_plan(blocked - {self.area}, None, self.station or "")
+            if retreat is not None:
+                self.stats["retreats"] += 1
+                self.parking = True
+                return out.extend(self._follow(t, retreat))
+        self._idle_watch(t)
         return out
 
     # --- the real-time control step --------------------------------------------------------------------------
@@ -409,8 +471,12 @@ class CourierBrain:
             self._stop_since = None
 
     def _request(self, t: float, area: str) -> BrainOutput:
+        if self.pending != area:
+            self._impatience = 0
         self.pending = area
         self.pending_since = t
+        if self.phase == "travel" and self.at_rest and self.wake_at is None:
+            self._set_wake(t + self.rng.uniform(*self.config.patience), "patience")
         return BrainOutput(actions=[RequestAreas(frozenset({area}))], records=[rec.Request(t, self.id, area)])
 
     def _release(self, t: float, areas: set[str]) -> BrainOutput:
@@ -431,21 +497,97 @@ class CourierBrain:
 
     def _begin_mission(self, t: float) -> BrainOutput:
         out = BrainOutput()
+        resumed = self.target is not None
         target = self.target or self.missions.next(self.id, self.station)
         if target is None:
             self.phase = "idle"
+            self._idle_watch(t)
+            if self.config.park and self.park_station is not None and self.station != self.park_station:
+                self.stats["parks"] += 1
+                plan = self._plan(self.park_station)
+                if plan is not None:
+                    self.parking = True
+                    self.target = self.park_station
+                    return out.extend(self._follow(t, plan))
             return out
         self.target = target
+        if not resumed or self.mission_since is None:
+            self.mission_since = t
         out.records.append(rec.Mission(t, self.id, "start", target))
         out.extend(self._plan_to(t, target))
         return out
 
+    def _fresh_occupancy(self) -> Occupancy:
+        if self.occupancy_source is not None:
+            self.occupancy = self.occupancy_source()
+        return self.occupancy
+
+    def _plan(self, target: str, avoid: Iterable[str] = ()) -> Plan | None:
+        """The fastest plan to ``target``, around the areas next to other couriers when such a route exists."""
+        avoid = set(avoid)
+        if self.config.plan_around and self.occupancy_source is not None:
+            self._fresh_occupancy()
+            around = self.planner.mission_plan(self.area, self.pose, target,
+                                               avoid=(self._blocked(False) | avoid) - {self.area})
+            if around is not None:
+                return around
+        return self.planner.mission_plan(self.area, self.pose, target, avoid=avoid)
+
     def _plan_to(self, t: float, target: str) -> BrainOutput:
-        plan = self.planner.mission_plan(self.area, self.pose, target)
+        plan = self._plan(target)
         if plan is None:
             raise InputError(f"{self.layout.path}: courier {self.id}: no route from area {self.area!r} to station "
                              f"{target!r}")
         return self._follow(t, plan)
+
+    def _wants_occupied(self) -> bool:
+        """The area this courier waits for is held by another courier (as far as it knows)."""
+        return self.pending is not None and any(self.pending in areas for areas in self.occupancy.held.values())
+
+    def _impatient(self, t: float) -> BrainOutput:
+        """Waited at rest for ``pending`` longer than the patience: take another way if one avoids it and the
+        areas next to the others; else keep the request (and its seniority) and wait on."""
+        out = BrainOutput()
+        if self.phase != "travel" or self.pending is None or not self.at_rest or self.plan is None:
+            return out
+        stuck = self.pending
+        self._impatience += 1
+        self._fresh_occupancy()
+        target = self.plan.target
+        if self.config.reroute:
+            blocked = (self._blocked(False) | {stuck}) - {self.area}
+            alt = self.planner.mission_plan(self.area, self.pose, target, avoid=blocked)
+            if alt is not None and len(alt.legs) > 1 and alt.legs[1].area != stuck:
+                self.stats["impatient"] += 1
+                self.stats["reroutes"] += 1
+                return out.extend(self._give_up(t, "re-route: waited too long")).extend(self._follow(t, alt))
+        if self.config.retreat and self._impatience >= 2:
+            # No other way: step aside into a free neighbouring area (it may unblock a chain of waits that is
+            # not a cycle, e.g. a courier waiting on two others that wait on each other), then plan again.
+            retreat = self._retreat_plan(self._blocked(True) | {stuck}, stuck, target)
+            if retreat is not None:
+                self.stats["impatient"] += 1
+                self.stats["retreats"] += 1
+                return out.extend(self._give_up(t, "step aside: waited too long")).extend(self._follow(t, retreat))
+        self._set_wake(t + self.rng.uniform(*self.config.patience), "patience")
+        return out
+
+    def _give_up(self, t: float, reason: str) -> BrainOutput:
+        """Withdraw the pending request (it ends the wait)."""
+        area, self.pending = self.pending, None
+        return BrainOutput(actions=[WithdrawRequest(frozenset({area}))], records=[rec.Withdraw(t, self.id, area,
+                                                                                               reason)])
+
+    def _retreat_plan(self, blocked: set[str], stuck: str | None, target: str) -> Plan | None:
+        """Into a neighbouring area outside ``blocked`` (seeded random order among the free ones)."""
+        choices = [tr.target for tr in self.planner.outgoing[self.area]
+                   if tr.target not in blocked and tr.target != stuck]
+        self.rng.shuffle(choices)
+        for into in choices:
+            retreat = self.planner.retreat_plan(self.area, into, target)
+            if retreat is not None:
+                return retreat
+        return None
 
     def _follow(self, t: float, plan: Plan) -> BrainOutput:
         self.plan = plan
@@ -471,6 +613,7 @@ class CourierBrain:
         """At rest after yielding: re-route around busy areas, else retreat, else back off and ask again."""
         self.yielding = False
         out = BrainOutput()
+        self._fresh_occupancy()
         plan = self.plan
         stuck = plan.legs[self.leg + 1].area if plan is not None and self.leg + 1 < len(plan.legs) else None
         for strict in (True, False):
@@ -483,14 +626,10 @@ class CourierBrain:
                     self.stats["reroutes"] += 1
                     return out.extend(self._follow(t, alt))
             if self.config.retreat:
-                for transition in self.planner.outgoing[self.area]:
-                    into = transition.target
-                    if into in blocked or into == stuck:
-                        continue
-                    retreat = self.planner.retreat_plan(self.area, into, plan.target)
-                    if retreat is not None:
-                        self.stats["retreats"] += 1
-                        return out.extend(self._follow(t, retreat))
+                retreat = self._retreat_plan(blocked, stuck, plan.target)
+                if retreat is not None:
+                    self.stats["retreats"] += 1
+                    return out.extend(self._follow(t, retreat))
         self.stats["backoffs"] += 1
         self._set_wake(t + self.rng.uniform(*self.config.backoff), "retry")
         return out

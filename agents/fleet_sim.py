@@ -135,6 +135,7 @@ class FleetSim:
             brain = CourierBrain(layout, cid, self.missions, planner=self.planner, conflicts=self.conflicts,
                                  config=config.brain, controllers=checkers, wait_for_go=True)
             node = ReservationNode(cid, self.ids, self.conflicts, MemoryStore(), config.node)
+            brain.occupancy_source = self._occupancy_of(cid, node)
             self.units[cid] = _Unit(cid, brain, node, place)
         self._records: list[tuple[float, int, rec.Record]] = []
         self._seq = 0
@@ -146,6 +147,11 @@ class FleetSim:
         self.handovers = {"on_time": 0, "late": 0, "at_rest": 0}
         self.window_end = 0.0
         self._held_view: dict[str, set[str]] = {}
+
+    @staticmethod
+    def _occupancy_of(cid: str, node: ReservationNode):
+        """What courier ``cid``'s node knows of the others (its voter grants and queue), for its brain."""
+        return lambda: occupancy_from_snapshot(node.snapshot(), cid)
 
     @staticmethod
     def conflicts_of(layout: Layout):
@@ -318,7 +324,10 @@ class FleetSim:
         self._execute(unit, out)
 
     def _wake(self, unit: _Unit) -> None:
-        self._execute(unit, unit.brain.wake(self.loop.now))
+        # The event runs at the control tick at or after wake_at, which may lie a rounding error before it: pass the
+        # timer's own time then, or the brain would not fire and the event would be rescheduled forever.
+        now, due = self.loop.now, unit.brain.wake_at
+        self._execute(unit, unit.brain.wake(due if due is not None and now < due < now + self.dt else now))
 
     # --- checks ---------------------------------------------------------------------------------------------
     def _check_piece(self, unit: _Unit, end_ms: int) -> None:

@@ -1,9 +1,12 @@
 """Random lifelong missions between stations, and start places for a fleet, both from a seeded RNG.
 
-Missions (docs/fleet-sim.md): every courier has its own `random.Random` seeded from ``(seed, courier id)``, so a
-courier's mission sequence does not depend on how the others fare. Each next mission goes to a station drawn
-uniformly among the stations other than the one the courier is at (or was last sent to). `ScriptedMissions` gives
-fixed sequences (tests: crossing missions).
+Missions (docs/fleet-sim.md): every courier has its own `random.Random` seeded from ``(seed, courier id)``. Each
+next mission goes to a station drawn uniformly among the stations other than the one the courier is at and, with
+``exclusive`` (the default), other than the stations the other couriers are sent to (the dispatcher knows them: it
+hands them out), so no two couriers queue for one station and nobody is sent where another one will stand; parking
+stations ("park…") are never drawn. If every station is taken, any other station is drawn. Without ``exclusive``
+a courier's mission sequence does not depend on how the others fare. `ScriptedMissions` gives fixed sequences
+(tests: crossing missions).
 
 Start places: stations first, then the transition goals, in layout order shuffled by the seed; a place is taken only
 if its area conflicts with no area already taken (each courier must hold its start area before moving). A layout
@@ -30,12 +33,14 @@ def courier_ids(count: int) -> list[str]:
 class RandomMissions:
     """Lifelong random missions: ``next(courier, here)`` → the next station id."""
 
-    def __init__(self, layout: Layout, seed: int) -> None:
-        self.stations = [s.id for s in layout.stations]
+    def __init__(self, layout: Layout, seed: int, exclusive: bool = True) -> None:
+        self.stations = [s.id for s in layout.stations if not s.id.startswith("park")]
         if len(self.stations) < 2:
-            raise InputError(f"{layout.path}: random missions need at least two stations")
+            raise InputError(f"{layout.path}: random missions need at least two (non-parking) stations")
         self.seed = seed
+        self.exclusive = exclusive
         self._rngs: dict[str, random.Random] = {}
+        self._targets: dict[str, str] = {}  # courier -> station it was last sent to
 
     def rng(self, courier: str) -> random.Random:
         rng = self._rngs.get(courier)
@@ -46,7 +51,13 @@ class RandomMissions:
 
     def next(self, courier: str, here: str | None) -> str:
         choices = [s for s in self.stations if s != here]
-        return self.rng(courier).choice(choices)
+        if self.exclusive:
+            taken = {s for c, s in self._targets.items() if c != courier}
+            free = [s for s in choices if s not in taken]
+            choices = free or choices
+        choice = self.rng(courier).choice(choices)
+        self._targets[courier] = choice
+        return choice
 
 
 class ScriptedMissions:

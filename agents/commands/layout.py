@@ -1,4 +1,5 @@
-"""`minifab layout check FILE` and `minifab layout show FILE --out FILE.png` (docs/layout-format.md)."""
+"""`minifab layout check FILE`, `minifab layout show FILE --out FILE.png` and `minifab layout grid --rows R --cols C
+--out FILE.toml` (a checkerboard grid of any size, `agents/layout_gen.py`; docs/layout-format.md)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show.add_argument("file", help="layout TOML file")
     show.add_argument("--out", required=True, metavar="FILE.png", help="where to write the drawing")
     show.set_defaults(func=run_show)
+    grid = inner.add_parser("grid", help="generate a checkerboard grid layout (each area conflicts with ≤ 4 others)")
+    grid.add_argument("--rows", type=int, required=True, metavar="R")
+    grid.add_argument("--cols", type=int, required=True, metavar="C")
+    grid.add_argument("--out", required=True, metavar="FILE.toml", help="where to write the layout")
+    grid.add_argument("--cell", type=float, default=0.4, metavar="M", help="cell size (m), default 0.4")
+    grid.add_argument("--overlap", type=float, default=0.16, metavar="M",
+                      help="overlap depth e (m), footprint + 2 · margin < e < cell / 2; default 0.16")
+    grid.add_argument("--dwell", type=float, default=2.0, metavar="S", help="dwell at each station (s), default 2")
+    grid.add_argument("--no-check", action="store_true", help="do not load (validate and certify) the result")
+    grid.set_defaults(func=run_grid)
 
 
 def run_check(args: argparse.Namespace) -> int:
@@ -35,4 +46,26 @@ def run_show(args: argparse.Namespace) -> int:
     layout = load_layout(args.file)
     path = plot_layout(layout, args.out)
     print(f"wrote {path}")
+    return 0
+
+
+def run_grid(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from minifab.agents.errors import InputError
+    from minifab.agents.layout_gen import grid_toml
+
+    try:
+        text = grid_toml(args.rows, args.cols, cell=args.cell, overlap=args.overlap, dwell=args.dwell)
+    except ValueError as error:
+        raise InputError(f"layout grid: {error}") from None
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    if not args.no_check:
+        layout = load_layout(out)
+        print(f"wrote {out}: {len(layout.areas)} areas, {len(layout.stations)} stations, "
+              f"{len(layout.transitions)} transitions (valid)")
+    else:
+        print(f"wrote {out}")
     return 0

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from minifab.agents.cli import main
+from minifab.agents.courier_routing import conflict_relation
 from minifab.agents.layout import bundled_layout, load_layout
 from minifab.agents.routing import area_graph, routes, shortest_route
 
@@ -22,7 +23,7 @@ def test_shipped_layouts_are_valid(layouts):
     grid = layouts["grid"]
     assert len(grid.areas) == 16
     assert len(layouts["l-corridor"].areas) == 3
-    assert len(layouts["minifactory"].tiles) == 4
+    assert len(layouts["minifactory"].tiles) == 12
     for layout in layouts.values():
         for t in layout.transitions:
             target = layout.area(t.target).domain
@@ -35,21 +36,23 @@ def test_shipped_layouts_are_valid(layouts):
 
 def test_minifactory_has_a_loop_so_couriers_can_pass(layouts):
     layout = layouts["minifactory"]
-    found = routes(layout, "screw", "inspect", k=3)
-    assert found[0].areas == ("work1", "work2", "work3")
-    assert any("bypass2" in r.areas for r in found[1:]), "a route round the loop must exist"
-    around = shortest_route(layout, "screw", "inspect", avoid=["work2"])
-    assert "work2" not in around.areas and around.areas[0] == "work1" and around.areas[-1] == "work3"
+    forward = shortest_route(layout, "load", "unload")  # eastbound along the work lane
+    back = shortest_route(layout, "unload", "load")  # round the loop: east end, bypass lane, west end
+    assert "east" not in forward.areas and "east" in back.areas and "west" in back.areas
+    assert any(a.startswith("b") for a in back.areas)
+    # a courier dwelling in a station dock blocks no lane area (docks only touch the lanes)
+    conflicts = conflict_relation(layout)
+    for station in layout.stations:
+        assert not any(n.startswith(("w", "b")) and n[1:].isdigit() for n in conflicts.neighbours(station.area))
 
 
 def test_routes_honour_oneways(layouts):
-    grid = layouts["grid"]
-    graph = area_graph(grid)
-    for source, target in grid.oneways:
+    graph = area_graph(layouts["minifactory"])
+    for source, target in layouts["minifactory"].oneways:
         assert graph.has_edge(source, target) and not graph.has_edge(target, source)
-    for route in routes(grid, "nw", "sw", k=5):
+    for route in routes(layouts["minifactory"], "inspect", "screw", k=5):
         for t in route.transitions:
-            assert (t.target, t.source) not in grid.oneways
+            assert (t.target, t.source) not in layouts["minifactory"].oneways
 
 
 def test_routes_are_sorted_and_visit_no_area_twice(layouts):
@@ -83,7 +86,7 @@ def test_route_command_text_and_errors(capsys):
     path = str(bundled_layout("minifactory"))
     assert main(["route", path, "--from", "load", "--to", "unload", "--alternatives", "1"]) == 0
     out = capsys.readouterr().out
-    assert "route: west → work1 → work2 → work3 → east" in out and "alternative 1" in out
+    assert "route: load-dock → load-out → w05" in out and "unload-in → unload-dock" in out
     assert main(["route", path, "--from", "load", "--to", "nowhere"]) == 2
     assert "unknown station 'nowhere'" in capsys.readouterr().err
 
