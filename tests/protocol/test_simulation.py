@@ -107,13 +107,12 @@ ACTIONS = st.lists(
 ADV_RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(ACTIONS)
-def test_adversarial_schedules_never_break_safety(manual, actions) -> None:
-    """Hypothesis picks which message arrives next, duplicates, drops, crashes and restarts nodes."""
-    cluster = manual(["x", "y", "z"], ADV_RELATION)
+def run_adversary(cluster, actions, relation, *, node_of=lambda node, index: node, after_each=lambda: None) -> None:
+    """Play hypothesis' schedule (deliver, duplicate, drop, tick, request, release, withdraw, crash/restart) on
+    `cluster`, checking the courier-level safety invariant after every action, then `after_each()`."""
     crashed: dict[str, frozenset[str]] = {}
     for action, index, node, areas in actions:
+        node = node_of(node, index)
         live = node in cluster.nodes
         if action in ("deliver", "dup", "drop") and cluster.wire:
             i = index % len(cluster.wire)
@@ -142,12 +141,24 @@ def test_adversarial_schedules_never_break_safety(manual, actions) -> None:
         holdings = {n: inst.held for n, inst in cluster.nodes.items()} | crashed
         for a, held_a in holdings.items():
             for b, held_b in holdings.items():
-                assert a == b or not ADV_RELATION.sets_conflict(held_a, held_b), (a, held_a, b, held_b)
+                assert a == b or not relation.sets_conflict(held_a, held_b), (a, held_a, b, held_b)
+        after_each()
+
+
+@settings(max_examples=150, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(ACTIONS)
+def test_adversarial_schedules_never_break_safety(manual, actions) -> None:
+    """Hypothesis picks which message arrives next, duplicates, drops, crashes and restarts nodes."""
+    cluster = manual(["x", "y", "z"], ADV_RELATION)
+
+    def voter_invariant() -> None:
         for inst in cluster.nodes.values():
             grants = list(inst.voter_grants().values())
             for i, (courier_a, areas_a) in enumerate(grants):
                 for courier_b, areas_b in grants[i + 1 :]:
                     assert courier_a == courier_b or not ADV_RELATION.sets_conflict(areas_a, areas_b)
+
+    run_adversary(cluster, actions, ADV_RELATION, after_each=voter_invariant)
 
 
 COMMITTEE_RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
@@ -160,39 +171,12 @@ def test_adversarial_schedules_never_break_safety_with_a_committee(manual, actio
     from minifab.protocol.node import NodeConfig
 
     cluster = manual(["w", "x", "y", "z"], COMMITTEE_RELATION, NodeConfig(voters=("x", "y", "z")))
-    crashed: dict[str, frozenset[str]] = {}
-    for action, index, node, areas in actions:
-        node = "w" if index % 4 == 0 else node
-        live = node in cluster.nodes
-        if action in ("deliver", "dup", "drop") and cluster.wire:
-            i = index % len(cluster.wire)
-            if action == "dup":
-                cluster.wire.append(cluster.wire[i])
-            elif action == "drop":
-                cluster.wire.pop(i)
-            else:
-                cluster.deliver(i)
-        elif action == "tick":
-            cluster.tick_all(0.03 * (index % 5))
-        elif action == "request" and live:
-            cluster.request(node, set(areas))
-        elif action == "release" and live:
-            cluster.take(node, cluster.nodes[node].release(cluster.nodes[node].held, cluster.now))
-        elif action == "withdraw" and live:
-            for rid in list(cluster.nodes[node].pending_requests()):
-                cluster.take(node, cluster.nodes[node].withdraw(rid, cluster.now))
-        elif action == "crash":
-            if live:
-                crashed[node] = cluster.nodes[node].held
-                cluster.crash(node)
-            else:
-                cluster.boot(node)
-                assert cluster.nodes[node].held == crashed.pop(node)
-        holdings = {n: inst.held for n, inst in cluster.nodes.items()} | crashed
-        for a, held_a in holdings.items():
-            for b, held_b in holdings.items():
-                assert a == b or not COMMITTEE_RELATION.sets_conflict(held_a, held_b), (a, held_a, b, held_b)
+
+    def non_voter_has_no_grants() -> None:
         assert cluster.nodes.get("w") is None or cluster.nodes["w"].voter_grants() == {}
+
+    run_adversary(cluster, actions, COMMITTEE_RELATION, node_of=lambda node, index: "w" if index % 4 == 0 else node,
+                  after_each=non_voter_has_no_grants)
 
 
 def test_simnet_is_library_code() -> None:
