@@ -125,12 +125,7 @@ def settle_time(trace: Trace, goal, *, after: float = 0.0, position: float = SET
                 angle: float = SETTLE_ANGLE, speed: float = SETTLE_SPEED) -> float | None:
     """First time t ≥ `after` from which the true state stays settled (|e_x|, |e_y| ≤ position, |e_θ| ≤ angle,
     ‖ẋ‖ ≤ speed) to the end of the run, or None."""
-    xs = np.vstack([trace.x, trace.final_x])
-    vs = np.vstack([trace.v, trace.final_v])
-    ts = np.append(trace.t, trace.t[-1] + trace.dt if len(trace.t) else 0.0)
-    e = np.abs(xs - np.asarray(goal))
-    ok = (e[:, 0] <= position) & (e[:, 1] <= position) & (e[:, 2] <= angle)
-    ok &= np.linalg.norm(vs, axis=1) <= speed
+    ts, ok = trace.settled_mask(goal, position=position, angle=angle, speed=speed)
     ok &= ts >= after - 1e-12
     if not ok[-1]:
         return None

@@ -41,14 +41,21 @@ class Trace:
     def merged_modes(self) -> list[str]:
         return [m for _, m in self.switches()]
 
-    def settled_at(self, goal) -> float | None:
-        """First time with |e_x|, |e_y| ≤ 1e-5 m, |e_θ| ≤ 1e-4 rad and ‖ẋ‖ ≤ 1e-3, or None."""
+    def settled_mask(self, goal, *, position: float = SETTLE_POSITION, angle: float = SETTLE_ANGLE,
+                     speed: float = SETTLE_SPEED) -> tuple[np.ndarray, np.ndarray]:
+        """(times, settled?) at every recorded state including the final one: |e_x|, |e_y| ≤ position,
+        |e_θ| ≤ angle, ‖ẋ‖ ≤ speed."""
         xs = np.vstack([self.x, self.final_x])
         vs = np.vstack([self.v, self.final_v])
         ts = np.append(self.t, self.t[-1] + self.dt if len(self.t) else 0.0)
         e = np.abs(xs - np.asarray(goal))
-        ok = (e[:, 0] <= SETTLE_POSITION) & (e[:, 1] <= SETTLE_POSITION) & (e[:, 2] <= SETTLE_ANGLE)
-        ok &= np.linalg.norm(vs, axis=1) <= SETTLE_SPEED
+        ok = (e[:, 0] <= position) & (e[:, 1] <= position) & (e[:, 2] <= angle)
+        ok &= np.linalg.norm(vs, axis=1) <= speed
+        return ts, ok
+
+    def settled_at(self, goal) -> float | None:
+        """First time with |e_x|, |e_y| ≤ 1e-5 m, |e_θ| ≤ 1e-4 rad and ‖ẋ‖ ≤ 1e-3, or None."""
+        ts, ok = self.settled_mask(goal)
         idx = np.flatnonzero(ok)
         return float(ts[idx[0]]) if len(idx) else None
 
