@@ -213,6 +213,7 @@ class ZenohTransport:
             "congestion_control": zenoh.CongestionControl.BLOCK,
             "reliability": zenoh.Reliability.RELIABLE,
             "allowed_destination": zenoh.Locality.REMOTE,
+            "express": True,
         }
         self._publishers[None] = session.declare_publisher(keys.broadcast(self.node_id), **reliable)
         for peer in self.roster:

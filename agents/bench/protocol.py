@@ -285,10 +285,12 @@ def _diff(after: dict[str, int], before: dict[str, int]) -> dict[str, int]:
     return {k: v - before.get(k, 0) for k, v in after.items() if v - before.get(k, 0)}
 
 
-def _run_loops(agents: Sequence[AgentProcess], areas: Sequence[str], count: int, timeout: float) -> list[Event]:
+def _run_loops(
+    agents: Sequence[AgentProcess], areas: Sequence[str], count: int, timeout: float, gap_ms: float = 0.0
+) -> list[Event]:
     marks = [a.mark() for a in agents]
     for agent, area in zip(agents, areas, strict=True):
-        agent.send(f"loop bench {area} {count}")
+        agent.send(f"loop bench {area} {count} 0 {gap_ms}")
     return [a.wait("loop_done", timeout, m) for a, m in zip(agents, marks, strict=True)]
 
 
@@ -307,6 +309,7 @@ def bench_one(
     db_dir: Path | None = None,
     voters: int | None = None,
     durability: str = "full",
+    gap_ms: float = 5.0,
 ) -> dict[str, Any]:
     areas = [f"U{i}" for i in range(size)] + ["X"]
     committee = committee_of(size, voters)
@@ -329,7 +332,7 @@ def bench_one(
         latencies: list[float] = []
         grants = 0
         for i, agent in enumerate(probers):
-            (done,) = _run_loops([agent], [areas[i]], per, 120)
+            (done,) = _run_loops([agent], [areas[i]], per, 120, gap_ms=gap_ms)
             latencies += done["latencies_ms"]
             grants += len(done["latencies_ms"])
         messages = _diff(_message_totals(fleet), before)
@@ -359,6 +362,7 @@ def bench_one(
         "voters": voter_count,
         "committee": committee,
         "durability": durability,
+        "uncontended_gap_ms": gap_ms,
         "message_bound": 2 * (size - 1) if committee is None else 2 * voter_count,
         "uncontended_ms": {"p50": percentile(latencies, 50), "p99": percentile(latencies, 99), "n": len(latencies)},
         "contended_ms": {"p50": percentile(c_lat, 50), "p99": percentile(c_lat, 99), "n": len(c_lat)},
@@ -458,6 +462,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--contended", type=int, default=60, help="acquisitions of the shared area, all agents together (≥ 1 each)"
     )
     parser.add_argument("--contended-timeout", type=float, default=300.0, help="seconds before giving up")
+    parser.add_argument(
+        "--gap-ms",
+        type=float,
+        default=5.0,
+        help="uncontended probers pause this long after each release before the next request (default 5; "
+        "0: back to back, so every request meets voters still committing the previous release)",
+    )
     parser.add_argument("--throughput", type=int, default=10, help="acquisitions of its own area per agent")
     parser.add_argument("--retransmit-ms", type=float, help="passed to every protocol-agent (node default if unset)")
     parser.add_argument(
@@ -488,6 +499,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--agents {args.agents!r}: each size must be 1..64")
     if args.db_dir is not None and not args.db_dir.is_dir():
         raise InputError(f"--db-dir {args.db_dir}: not a folder")
+    if args.gap_ms < 0:
+        raise InputError(f"--gap-ms {args.gap_ms}: a pause cannot be negative")
     if args.voters < 0:
         raise InputError(f"--voters {args.voters}: the committee size is 0 (all voters only) or more")
     durabilities = [d.strip() for d in args.durability.split(",") if d.strip()]
@@ -510,6 +523,7 @@ def run(args: argparse.Namespace) -> int:
                         db_dir=args.db_dir,
                         voters=voters,
                         durability=durability,
+                        gap_ms=args.gap_ms,
                     )
                 )
     print_table(rows)

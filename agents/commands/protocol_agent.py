@@ -252,8 +252,10 @@ class Agent:
                 reason=str(getattr(result, "reason", result)),
             )
 
-    async def loop(self, tag: str, area: str, count: int, hold_ms: float = 0.0) -> None:
-        """Benchmark loop: COUNT × (acquire, hold ``hold_ms``, release); latencies measured in this process.
+    async def loop(self, tag: str, area: str, count: int, hold_ms: float = 0.0, gap_ms: float = 0.0) -> None:
+        """Benchmark loop: COUNT × (acquire, hold ``hold_ms``, release, pause ``gap_ms``); latencies measured in this
+        process. The pause models a courier's travel between two requests (benchmark pacing, not synchronisation):
+        without it every request lands on voters still committing the previous release.
 
         ``intervals`` lists ``[granted_t, releasing_t]`` of each hold, for exclusion checks."""
         latencies: list[float] = []
@@ -273,6 +275,8 @@ class Agent:
                     await asyncio.sleep(hold_ms / 1000)  # simulated occupation of the area, not synchronisation
                 intervals.append((granted_at, time.monotonic()))
                 self.runner.release([area])
+                if gap_ms > 0:
+                    await asyncio.sleep(gap_ms / 1000)
             else:
                 failures += 1
         emit(
@@ -312,8 +316,9 @@ class Agent:
             elif verb == "withdraw" and len(args) == 1 and args[0] in self.tags:
                 self.runner.withdraw(self.tags[args[0]])
                 emit("withdrawn", tag=args[0])
-            elif verb == "loop" and len(args) in (3, 4) and args[2].isdigit():
-                self.spawn(self.loop(args[0], args[1], int(args[2]), float(args[3]) if len(args) == 4 else 0.0))
+            elif verb == "loop" and len(args) in (3, 4, 5) and args[2].isdigit():
+                hold, gap = (float(a) for a in [*args[3:], "0", "0"][:2])
+                self.spawn(self.loop(args[0], args[1], int(args[2]), hold, gap))
             elif verb == "snapshot":
                 emit("snapshot", snapshot=self.runner.snapshot())
             elif verb == "stats":
