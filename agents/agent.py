@@ -7,6 +7,11 @@ Threads and what they own:
   physical state, signals;
 * the **control thread** (`agent_loop.ControlLoop`): the simulated plant and the `CourierBrain`, stepped at 1 kHz.
 
+Plant (``--plant``): ``planar`` (default) simulates the planar-motor model of `minifab.control.plant` and runs
+controllers certified for it on shrunk domains (`layout_plant.certify_layout_for_plant`, checked before anything is
+opened: a layout that cannot be certified is refused naming the area and condition); ``ideal`` simulates ẍ = u with
+the layout's own certificates.
+
 They meet in two non-blocking hand-offs: protocol outputs (`Granted`, `Refused`, `Released`, `Deadlock` with the
 node's occupancy) go into the loop's inbox, a `queue.SimpleQueue`; the brain's actions and records come back through
 ``loop.call_soon_threadsafe``. The control thread never waits on the network, the disk or the asyncio loop.
@@ -36,6 +41,7 @@ import queue
 import signal
 import sys
 import time
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +50,7 @@ from typing import Any
 import zenoh
 
 from minifab.agents import recording as rec
-from minifab.agents.agent_loop import ControlLoop, IdealPlant
+from minifab.agents.agent_loop import ControlLoop, IdealPlant, PlanarPlant
 from minifab.agents.agent_state import PhysicalState, load_state, save_state, state_path
 from minifab.agents.courier import (
     BrainOutput,
@@ -57,6 +63,7 @@ from minifab.agents.courier import (
 from minifab.agents.courier_routing import conflict_relation
 from minifab.agents.errors import InputError
 from minifab.agents.layout import Layout, load_layout
+from minifab.agents.layout_plant import PlantCourierBrain, PlantLayout, certify_layout_for_plant
 from minifab.agents.missions import RandomMissions, ScriptedMissions
 from minifab.protocol.keys import FactoryKeys, check_name
 from minifab.protocol.node import Deadlock, Granted, Refused, Released, ReservationNode
@@ -73,6 +80,9 @@ PERSIST_PERIOD = 0.05
 REALTIME_NICE = -10
 #: GIL switch interval of an agent process (s): the control thread gets the GIL back within this.
 SWITCH_INTERVAL = 0.0005
+#: The simulated plants of ``--plant``: the planar-motor model (certified on shrunk domains) or ẍ = u.
+PLANTS = ("planar", "ideal")
+DEFAULT_PLANT = "planar"
 
 
 @dataclass(frozen=True)
@@ -93,6 +103,8 @@ class AgentSettings:
     stats_every: float = 0.0  # s between "stats" lines on stdout (0: none)
     realtime: int = 0  # SCHED_FIFO priority of the control thread (0: normal scheduling)
     wait_go: bool = False  # first start: after holding the start area, wait for a "go" line on stdin
+    plant: str = DEFAULT_PLANT  # "planar" or "ideal" (`PLANTS`)
+    plant_seed: int = 0  # the planar plant's noise stream (with the courier id and the incarnation)
 
 
 def emit(event: str, t: float, **fields: Any) -> None:
@@ -167,6 +179,7 @@ class Agent:
         self.idle_reported = False
         self.counters = {"missions_started": 0, "missions_done": 0}
         self.telemetry_errors = 0
+        self.plant_layout: PlantLayout | None = None  # the layout certified for the planar plant (--plant planar)
         self._tasks: set[asyncio.Task] = set()
 
     # --- records ------------------------------------------------------------------------------------------
@@ -270,26 +283,47 @@ class Agent:
                  missions_done=self.counters["missions_done"])
 
     # --- life cycle ---------------------------------------------------------------------------------------
-    def _start_brain(self, layout: Layout, persisted: PhysicalState | None) -> tuple[CourierBrain, IdealPlant,
-                                                                                     BrainOutput, int]:
+    def load_layout(self) -> Layout:
+        """The layout the brain runs on: the file's, or (``--plant planar``) that layout certified for the plant."""
+        settings = self.settings
+        if settings.plant not in PLANTS:
+            raise InputError(f"--plant {settings.plant!r}: must be one of {', '.join(PLANTS)}")
+        if settings.plant == "ideal":
+            return load_layout(settings.layout)
+        self.plant_layout = certify_layout_for_plant(load_layout(settings.layout, certify_goals=False),
+                                                     control_period=settings.dt)
+        return self.plant_layout.layout
+
+    def _make_plant(self, pose, incarnation: int) -> IdealPlant | PlanarPlant:
+        if self.plant_layout is None:
+            return IdealPlant(pose)
+        seed = zlib.crc32(f"{self.settings.plant_seed}:{self.id}:{incarnation}".encode())
+        return PlanarPlant(pose, dt=self.settings.dt, config=self.plant_layout.plant, seed=seed)
+
+    def _start_brain(self, layout: Layout, persisted: PhysicalState | None) -> tuple[CourierBrain, IdealPlant |
+                                                                                     PlanarPlant, BrainOutput, int]:
         settings = self.settings
         if persisted is not None:
             self.counters.update(missions_started=persisted.missions_started, missions_done=persisted.missions_done)
         missions = CountingMissions(mission_source(layout, settings, persisted), self.counters)
-        brain = CourierBrain(layout, self.id, missions)
+        if self.plant_layout is not None:
+            brain = PlantCourierBrain(self.plant_layout, self.id, missions)
+        else:
+            brain = CourierBrain(layout, self.id, missions)
         t = self.clock.now()
         held = self.node.held
         if persisted is None:
             area, pose, station = parse_start(layout, settings.start)
             out = brain.start(t, pose, (0.0, 0.0, 0.0), held, station=station, area=area)
-            return brain, IdealPlant(pose), out, 1
+            return brain, self._make_plant(pose, 1), out, 1
         # Restart: the drive's safety stop brought the courier to rest at `persisted.rest`.
         self.record(rec.Restart(t, self.id))
         for area in sorted(held):
             self.record(rec.grant(t, self.id, area))
         out = brain.start(t, persisted.rest, (0.0, 0.0, 0.0), held, target=persisted.target,
                           station=persisted.station, area=persisted.area)
-        return brain, IdealPlant(persisted.rest), out, persisted.incarnation + 1
+        incarnation = persisted.incarnation + 1
+        return brain, self._make_plant(persisted.rest, incarnation), out, incarnation
 
     async def run(self) -> int:
         settings = self.settings
@@ -298,7 +332,7 @@ class Agent:
         self.go = asyncio.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
             self.loop.add_signal_handler(signum, self.stop_event.set)
-        layout = load_layout(settings.layout)
+        layout = self.load_layout()
         persisted = load_state(self.state_file)
         if persisted is None:  # bad input is refused before anything is opened or written
             if settings.start is None:
@@ -358,8 +392,9 @@ class Agent:
                                    realtime=settings.realtime)
         self.persist()
         self.control.start()
-        emit("started", self.clock.now(), courier=self.id, area=brain.area, pose=list(plant.x),
-             held=sorted(brain.held), incarnation=incarnation, restart=persisted is not None)
+        emit("started", self.clock.now(), courier=self.id, area=brain.area, pose=list(plant.true_x),
+             held=sorted(brain.held), incarnation=incarnation, restart=persisted is not None, plant=settings.plant,
+             **({"plant_margin": self.plant_layout.summary()} if self.plant_layout is not None else {}))
         self._spawn(self.persister())
         if settings.stats_every > 0:
             self._spawn(self.stats_printer())
@@ -441,7 +476,7 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
                   listen: Sequence[str], connect: Sequence[str], db: Path, record: Path, t0: float,
                   missions: Sequence[str] | None = None, seed: int | None = None,
                   stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
-                  wait_go: bool = False) -> list[str]:
+                  wait_go: bool = False, plant: str | None = None, plant_seed: int = 0) -> list[str]:
     """The command line of one agent process (used by the launcher and the tests)."""
     cmd = [sys.executable, "-m", "minifab.agents", "agent", "--layout", str(layout), "--id", courier,
            "--roster", ",".join(roster), "--factory", factory, "--db", str(db), "--record", str(record),
@@ -464,6 +499,10 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
         cmd += ["--realtime", str(realtime)]
     if wait_go:
         cmd.append("--wait-go")
+    if plant is not None:
+        cmd += ["--plant", plant]
+    if plant_seed:
+        cmd += ["--plant-seed", str(plant_seed)]
     return cmd
 
 

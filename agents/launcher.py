@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from minifab.agents.agent import agent_command
+from minifab.agents.agent import DEFAULT_PLANT, agent_command
 from minifab.agents.courier_routing import conflict_relation
 from minifab.agents.errors import InputError
 from minifab.agents.layout import Layout, load_layout
@@ -60,6 +60,8 @@ class FleetSpec:
     stats_every: float = 0.0
     monitor_progress: float = 2.0
     ids: Sequence[str] | None = None
+    plant: str = DEFAULT_PLANT  # the agents' simulated plant (`minifab agent --plant`)
+    plant_seed: int = 0
 
 
 @dataclass
@@ -137,7 +139,8 @@ class Fleet:
                              listen=[self.endpoints[index]], connect=others, db=self.db(cid),
                              record=self.recording(cid), t0=self.t0, missions=missions,
                              seed=spec.seed if spec.missions is None else None, stop_on_eof=True,
-                             stats_every=spec.stats_every, realtime=spec.realtime, wait_go=True)
+                             stats_every=spec.stats_every, realtime=spec.realtime, wait_go=True,
+                             plant=spec.plant, plant_seed=spec.plant_seed)
 
     def _monitor_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "minifab.agents", "monitor", "--factory", self.factory, "--layout",

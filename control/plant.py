@@ -477,12 +477,24 @@ def certify_for_plant(
     derated = dataclasses.replace(params, envelope=envelope)
     margin = robustness_margin(plant, envelope, params.velocity_norm, dt)
     first = certify(shrink_domain(domain, margin.translation, margin.angle), goal, derated)
-    quiet_accel = plant.unmodelled_accel(dt, params.velocity_norm) - plant.disturbance.accel_bound(plant.geometry)
-    _, quiet = plant.observer.error_bounds(dt, plant.sensor.error_bound(), quiet_accel)
-    floor = min(float(np.linalg.norm(quiet)) / first.clearance_rate, 0.25 * first.slab)
-    terms = dict(margin.terms)
-    terms["clamp floor"] = (floor, floor)
-    margin = dataclasses.replace(margin, translation=margin.translation + floor, angle=margin.angle + floor,
-                                 terms=terms)
+    floor = clamp_floor(plant, first, dt)
+    margin = with_floor(margin, floor)
     inner = shrink_domain(domain, margin.translation, margin.angle)
     return PlantCertificate(certify(inner, goal, derated), domain, factor, c_rot, margin, dt, floor)
+
+
+def clamp_floor(plant: PlantConfig, certificate: Certificate, dt: float) -> float:
+    """The guard's clamp floor for a certificate: the quiet velocity-error bound over its λ_w (the clearance a
+    noise-level w needs to enter Φ_V's domain), at most a quarter of its slab."""
+    velocity_norm = certificate.params.velocity_norm
+    quiet_accel = plant.unmodelled_accel(dt, velocity_norm) - plant.disturbance.accel_bound(plant.geometry)
+    _, quiet = plant.observer.error_bounds(dt, plant.sensor.error_bound(), quiet_accel)
+    return min(float(np.linalg.norm(quiet)) / certificate.clearance_rate, 0.25 * certificate.slab)
+
+
+def with_floor(margin: RobustnessMargin, floor: float) -> RobustnessMargin:
+    """`margin` with the clamp floor added to both kinds of face (term "clamp floor")."""
+    terms = dict(margin.terms)
+    terms["clamp floor"] = (floor, floor)
+    return dataclasses.replace(margin, translation=margin.translation + floor, angle=margin.angle + floor,
+                               terms=terms)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,6 +133,131 @@ def settle_time(trace: Trace, goal, *, after: float = 0.0, position: float = SET
     bad = np.flatnonzero(~ok)
     first = bad[-1] + 1 if len(bad) else 0
     return float(ts[first])
+
+
+class PlantStepper:
+    """The planar-motor plant stepped period by period, for a real-time loop (the agent's `ControlLoop`).
+
+    Same model and order as `run_plant`, driven from outside: `advance(u, seconds)` holds the command u over
+    ``round(seconds / dt)`` control periods (ZOH); each period the drive rotates u into the body frame by the
+    last *sensed* θ, the motors deliver it (clipped per motor to f(θ)·F_k at the true θ, evaluated per substep),
+    the true state is integrated exactly over the substeps with any disturbance pulse, then the sensor measures the
+    new pose and the observer updates its estimate with u. `x`, `v` are the observer's estimate (what the controller
+    sees); `true_x`, `true_v` the simulated truth (what the monitor audits).
+
+    Pure Python on floats (no numpy per period). The motors can deliver a body acceleration a without clipping iff
+    Υ(a) ≤ f(θ) (Υ of the undrated zonotope is the least max_k |f_k|/F_k over allocations, docs/plant.md §1), so the
+    allocation `MotorDrive.forces` is only computed when that fails (a saturation, never expected under a plant
+    certificate). Noise comes from ``random.Random(seed)``; pulses from ``numpy.random.default_rng(seed)``, with
+    times counted from the stepper's creation.
+    """
+
+    exact = False  # the estimate is not the truth: the drive cannot zero a velocity it only estimates
+
+    def __init__(self, plant: PlantConfig, dt: float, x0, v0=(0.0, 0.0, 0.0), seed: int = 0) -> None:
+        if not dt > 0:
+            raise ValueError(f"control period must be positive, got {dt!r}")
+        self.config = plant
+        self.dt = float(dt)
+        geometry = plant.geometry
+        self._rng = random.Random(seed)
+        self._drive: MotorDrive | None = None
+        self._A = geometry.accel_matrix().tolist()
+        self._limits = list(geometry.force_limits)
+        self._faces = [tuple(float(c) for c in q) for q in plant.envelope().q]
+        self._factor = plant.derating.factor
+        self._rotate = plant.rotate
+        self.pulses = [(t0, t1, tuple(float(c) for c in d))
+                       for t0, t1, d in plant.disturbance.draw(np.random.default_rng(seed), geometry)]
+        self._sub = max(1, math.ceil(self.dt / plant.substep - 1e-9))
+        self._h = self.dt / self._sub
+        self._gain_a, self._gain_b = plant.observer.gains(self.dt)
+        sensor = plant.sensor
+        self._noise = (sensor.noise, sensor.noise, sensor.angle_noise)
+        self._quantum = (sensor.quantum, sensor.quantum, sensor.angle_quantum)
+        self.t = 0.0
+        self.periods = 0
+        self.saturations = 0  # substeps in which some motor force was clipped to its derated limit
+        self.true_x = [float(c) for c in x0]
+        self.true_v = [float(c) for c in v0]
+        self._y = self.measure(self.true_x)
+        self.x = list(self._y)  # x̂₀ = y₀
+        self.v = list(self.true_v)  # v̂₀ = v₀ (at rest, or handed over by the previous estimator)
+
+    def measure(self, x) -> list[float]:
+        """y = Q(x + n), |n_j| ≤ noise_j uniform, Q rounding to the quantum (`SensorModel.measure`)."""
+        uniform = self._rng.uniform
+        y = []
+        for j in range(3):
+            value = x[j] + uniform(-1.0, 1.0) * self._noise[j] if self._noise[j] > 0 else x[j]
+            q = self._quantum[j]
+            y.append(round(value / q) * q if q > 0 else value)
+        return y
+
+    def advance(self, u, seconds: float) -> None:
+        for _ in range(max(1, round(seconds / self.dt))):
+            self._period(u)
+
+    def _period(self, u) -> None:
+        u0, u1, u2 = float(u[0]), float(u[1]), float(u[2])
+        if self._rotate:  # the drive: world command → body frame by the sensed angle
+            c, s = math.cos(self._y[2]), math.sin(self._y[2])
+            body = (c * u0 + s * u1, -s * u0 + c * u1, u2)
+        else:
+            body = (u0, u1, u2)
+        need = max(a * body[0] + b * body[1] + cc * body[2] for a, b, cc in self._faces)
+        x, v = self.true_x, self.true_v
+        h = self._h
+        half = 0.5 * h * h
+        t = self.t
+        for i in range(self._sub):
+            ti = t + i * h
+            cap = self._factor(x[2])
+            ab = body if need <= cap else self._clipped(body, cap)
+            if self._rotate:
+                c, s = math.cos(x[2]), math.sin(x[2])
+                a0, a1, a2 = c * ab[0] - s * ab[1], s * ab[0] + c * ab[1], ab[2]
+            else:
+                a0, a1, a2 = ab
+            for t0, t1, d in self.pulses:
+                if t0 <= ti < t1:
+                    a0, a1, a2 = a0 + d[0], a1 + d[1], a2 + d[2]
+            x[0] += v[0] * h + half * a0
+            x[1] += v[1] * h + half * a1
+            x[2] += v[2] * h + half * a2
+            v[0] += h * a0
+            v[1] += h * a1
+            v[2] += h * a2
+        self.periods += 1
+        self.t = self.periods * self.dt
+        # The sensor and the observer, driven by the command u of the period just held.
+        y = self.measure(x)
+        self._y = y
+        dt = self.dt
+        ga, gb = self._gain_a, self._gain_b / dt
+        xh, vh = self.x, self.v
+        for j, uj in enumerate((u0, u1, u2)):
+            xp = xh[j] + vh[j] * dt + 0.5 * dt * dt * uj
+            r = y[j] - xp
+            xh[j] = xp + ga * r
+            vh[j] = vh[j] + uj * dt + gb * r
+
+    def _clipped(self, body, cap: float) -> tuple[float, float, float]:
+        """The body acceleration the motors actually deliver: allocate, clip each motor to cap·F_k."""
+        if self._drive is None:
+            self._drive = MotorDrive(self.config.geometry)
+        applied = []
+        clipped = False
+        for f, lim in zip(self._drive.forces(body).tolist(), self._limits, strict=True):
+            bound = cap * lim
+            if f > bound or f < -bound:
+                clipped = clipped or abs(f) > bound * (1 + 1e-9) + 1e-12
+                f = bound if f > 0 else -bound
+            applied.append(f)
+        self.saturations += clipped
+        A = self._A
+        return tuple(row[0] * applied[0] + row[1] * applied[1] + row[2] * applied[2] + row[3] * applied[3]
+                     for row in A)
 
 
 def run_plant(controller, plant: PlantConfig, x0, v0, duration: float, dt: float, seed: int = 0) -> PlantRun:

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from minifab.agents.agent import AgentSettings, default_paths, roster_of, run_agent
+from minifab.agents.agent import DEFAULT_PLANT, PLANTS, AgentSettings, default_paths, roster_of, run_agent
 from minifab.agents.errors import InputError
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
@@ -41,6 +41,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="print a stats line (control-loop counters) every S seconds")
     parser.add_argument("--realtime", type=int, default=0, metavar="PRIO",
                         help="run the control thread SCHED_FIFO at this priority (1-99; needs CAP_SYS_NICE)")
+    parser.add_argument("--plant", choices=PLANTS, default=DEFAULT_PLANT,
+                        help="simulated plant: 'planar' (the planar-motor model: derating, quantised sensor, "
+                             "observer; controllers certified on domains shrunk by its margin) or 'ideal' (ẍ = u); "
+                             "default %(default)s")
+    parser.add_argument("--plant-seed", type=int, default=0, metavar="K",
+                        help="seed of the planar plant's sensor noise (with the courier id and incarnation)")
     parser.set_defaults(func=run)
 
 
@@ -65,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         record=record, factory=factory,
         session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast),
         t0=args.t0, missions=missions, seed=args.seed, dt=args.control_period, stop_on_eof=args.stop_on_eof,
-        stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go,
+        stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go, plant=args.plant,
+        plant_seed=args.plant_seed,
     )
     return run_agent(settings)

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from minifab.agents.commands.audit import print_summary
+from minifab.agents.commands.run import add_plant_options
 from minifab.agents.errors import InputError
 from minifab.agents.launcher import DEFAULT_REALTIME, FleetSpec, run_fleet
 from minifab.agents.layout import bundled_layout
@@ -31,6 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--realtime", type=int, default=DEFAULT_REALTIME, metavar="PRIO",
                         help="SCHED_FIFO priority of the control threads (0: normal scheduling)")
     parser.add_argument("--paper", action="store_true", help="also write the paper's Figure 3 runs into paper/")
+    add_plant_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     layout_path = bundled_layout("minifactory")
     spec = FleetSpec(layout=layout_path, couriers=args.couriers, factory="demo", workdir=out / "agents",
-                     seed=args.seed, realtime=args.realtime)
+                     seed=args.seed, realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed)
     if spec.workdir.is_dir():
         shutil.rmtree(spec.workdir)  # a fresh run: the agents must not recover an earlier demo's state
     record = out / "recording.jsonl"

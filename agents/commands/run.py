@@ -14,6 +14,7 @@ import sys
 import threading
 from pathlib import Path
 
+from minifab.agents.agent import DEFAULT_PLANT, PLANTS
 from minifab.agents.commands.audit import print_summary
 from minifab.agents.commands.simulate_fleet import resolve_layout
 from minifab.agents.errors import InputError
@@ -30,6 +31,14 @@ def add_fleet_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime", type=int, default=DEFAULT_REALTIME, metavar="PRIO",
                         help="SCHED_FIFO priority of the agents' control threads (default %(default)d; 0: normal "
                              "scheduling; without CAP_SYS_NICE the agents fall back to normal scheduling)")
+    add_plant_options(parser)
+
+
+def add_plant_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--plant", choices=PLANTS, default=DEFAULT_PLANT,
+                        help="the agents' simulated plant: 'planar' (planar-motor model, controllers certified on "
+                             "domains shrunk by its margin) or 'ideal' (ẍ = u); default %(default)s")
+    parser.add_argument("--plant-seed", type=int, default=0, metavar="K", help="seed of the planar plant's noise")
 
 
 def spec_from(args: argparse.Namespace, *, seed: int | None) -> FleetSpec:
@@ -44,7 +53,7 @@ def spec_from(args: argparse.Namespace, *, seed: int | None) -> FleetSpec:
         ports = list(range(args.base_port, args.base_port + args.couriers + 1))
     return FleetSpec(layout=resolve_layout(args.layout), couriers=args.couriers, factory=args.factory,
                      workdir=Path(args.workdir) if args.workdir else None, seed=seed, host=args.host, ports=ports,
-                     realtime=args.realtime)
+                     realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
