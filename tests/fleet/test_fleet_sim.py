@@ -1,5 +1,6 @@
-"""Virtual-time fleet simulation: small fleets with crossing missions, a head-on deadlock resolved, recording and
-summary contract, determinism, and the physical seating limit of the grid layout (docs/fleet-sim.md)."""
+"""Virtual-time fleet simulation: small fleets with crossing missions, a head-on deadlock resolved (and why the
+corridor for it must be three cells wide), recording and summary contract, determinism, and the physical seating
+limit of the grid layout (docs/fleet-sim.md)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 import pytest
 
 from minifab.agents.cli import main
+from minifab.agents.courier_routing import conflict_relation
 from minifab.agents.errors import InputError
 from minifab.agents.fleet_sim import FleetConfig, FleetSim
 from minifab.agents.layout import bundled_layout, load_layout
@@ -55,14 +57,46 @@ def test_minifactory_four_couriers_crossing_missions_all_done():
     assert summary["longest_wait_s"] < summary["wait_bound_s"]
 
 
-@pytest.mark.xfail(reason="open: on a 2-cell-wide corridor the two couriers never complete a mission yet "
-                   "(not diagnosed; see the report / docs/fleet-sim.md Limits)", strict=False)
+def corridor_layout(tmp_path, rows):
+    path = tmp_path / f"corridor-{rows}.toml"
+    path.write_text(grid_toml(rows, 7, stations=[("west", 0, 0), ("east", 6, 0)], dwell=0.5, name="corridor"))
+    return load_layout(path)
+
+
+def swap_reachable(layout, a, b):
+    """Whether two couriers holding areas ``a`` and ``b`` can end up holding ``b`` and ``a``: a search over the
+    pairs of areas they may hold, one moving at a time into a neighbouring area (it holds both areas while it
+    crosses, so the area it enters must not conflict with the other's), never two conflicting areas at once."""
+    conflicts = conflict_relation(layout)
+    nexts = {}
+    for t in layout.transitions:
+        nexts.setdefault(t.source, []).append(t.target)
+    seen, todo = {(a, b)}, [(a, b)]
+    while todo:
+        x, y = todo.pop()
+        for state in [(x2, y) for x2 in nexts.get(x, ())] + [(x, y2) for y2 in nexts.get(y, ())]:
+            if state not in seen and not conflicts.conflicts(*state):
+                seen.add(state)
+                todo.append(state)
+    return (b, a) in seen
+
+
+def test_two_cells_wide_checkerboard_corridor_lets_nobody_pass(tmp_path):
+    """Why the corridor of the head-on test is three cells wide: in a checkerboard corridor two cells wide, the
+    two cells of a column overlap (orthogonal neighbours always do), so two couriers can never be in the same
+    column, and one that is west of the other stays west of it. Head-on missions there can never be done by any
+    courier logic; three cells wide, one courier waits in row 0 while the other passes in row 2."""
+    narrow = corridor_layout(tmp_path, 2)
+    assert not swap_reachable(narrow, narrow.station("west").area, narrow.station("east").area)
+    wide = corridor_layout(tmp_path, 3)
+    assert swap_reachable(wide, wide.station("west").area, wide.station("east").area)
+
+
 def test_head_on_deadlock_on_a_narrow_corridor_resolved(tmp_path):
-    """Two couriers drive head-on along a corridor two cells wide (a generated 7 × 2 checkerboard grid): each one
-    blocks the other's way; the protocol reports the cycle and the yielder steps aside."""
-    path = tmp_path / "corridor.toml"
-    path.write_text(grid_toml(2, 7, stations=[("west", 0, 0), ("east", 6, 0)], dwell=0.5, name="corridor"))
-    corridor = load_layout(path)
+    """Two couriers drive head-on along a corridor three cells wide (a generated 7 × 3 checkerboard grid, the
+    narrowest in which two couriers can pass, see above): each one blocks the other's way; the cycle is reported
+    and one of them gets out of the way (re-routes through the far row or steps aside) while the other passes."""
+    corridor = corridor_layout(tmp_path, 3)
     summary = scripted(corridor, ["west", "east"], [["east", "west"], ["west", "east"]], 120)
     assert_clean(summary)
     assert summary["missions_completed"] == 4
