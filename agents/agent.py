@@ -309,7 +309,7 @@ class Agent:
         if self.plant_layout is not None:
             brain = PlantCourierBrain(self.plant_layout, self.id, missions)
         else:
-            brain = CourierBrain(layout, self.id, missions)
+            brain = CourierBrain(layout, self.id, missions, control_period=settings.dt)
         t = self.clock.now()
         held = self.node.held
         if persisted is None:

@@ -180,7 +180,7 @@ class CourierBrain:
     def __init__(self, layout: Layout, courier_id: str, missions: MissionSource, *,
                  planner: RoutePlanner | None = None, conflicts: ConflictRelation | None = None,
                  config: BrainConfig = BrainConfig(), controllers: dict | None = None,
-                 wait_for_go: bool = False) -> None:
+                 wait_for_go: bool = False, control_period: float | None = None) -> None:
         from minifab.agents.courier_routing import conflict_relation
 
         self.layout = layout
@@ -191,6 +191,7 @@ class CourierBrain:
         self.config = config
         self.rng = random.Random(zlib.crc32(courier_id.encode()))
         self._domain_checkers = controllers if controllers is not None else {}  # id(cert) -> HybridController
+        self.control_period = control_period  # the loop's period: the join's dead-beat caps (None: bare controller)
         self.phase = "boot"
         self.wait_for_go = wait_for_go  # once seated (start area held), wait for `go` before the first mission
         self.held: set[str] = set()
@@ -617,7 +618,7 @@ class CourierBrain:
                 out.extend(self.settle(t))
         leg = self.current_leg
         if leg is not None and (self.controller is None or self.controller.certificate is not leg.certificate):
-            self.controller = HybridController(leg.certificate)
+            self.controller = HybridController(leg.certificate, self.control_period)
         if self.controller is not None:  # travelling, or holding the last goal while dwelling
             control = self.controller.step(x, v)
             out.command = Command(control.u, control.mode)

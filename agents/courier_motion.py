@@ -48,8 +48,9 @@ class Trajectory:
 
 
 def compute_trajectory(certificate: Certificate, x0, v0, dt: float) -> Trajectory:
-    """Run the leg's hybrid controller from (x0, ẋ0) until settled at its goal (ZOH-exact, period dt)."""
-    controller = HybridController(certificate)
+    """Run the leg's hybrid controller from (x0, ẋ0) until settled at its goal (ZOH-exact, period dt; the join's
+    dead-beat caps use dt: without them the join can chatter at the period and never settle)."""
+    controller = HybridController(certificate, dt)
     goal = certificate.goal
     x = [float(c) for c in x0]
     v = [float(c) for c in v0]
