@@ -6,7 +6,8 @@ symmetric and reflexive (an area always conflicts with itself). Unknown areas co
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Hashable, Iterable, Mapping
+from typing import Any
 
 from minifab.protocol.errors import ProtocolError
 
@@ -77,6 +78,146 @@ class ConflictRelation:
 
     def __repr__(self) -> str:
         return f"ConflictRelation(areas={len(self._areas)}, pairs={len(self.pairs())})"
+
+
+class ConflictIndex(dict):
+    """A dict ``key -> item`` (each item has a frozenset ``areas``) that also indexes its items by area, so that
+    `conflicting` finds the items whose areas conflict with given areas without scanning them all.
+
+    It is an ordinary dict for every read; every write goes through the overridden mutators, which keep the index in
+    step and then call ``on_change(key, areas)`` (if given) with the areas of the item added, removed or re-indexed
+    (old and new). An item's ``areas`` must not change while it is in the table unless `reindex` is called right
+    after. `conflicting` returns items in the dict's own (insertion) order, exactly as a scan of ``values()`` would.
+    Copies (`copy.copy`, pickling) are indexed again, without ``on_change``.
+    """
+
+    __slots__ = ("_by_area", "_indexed", "_next_rank", "_on_change", "_rank", "_relation")
+
+    def __init__(self, relation: ConflictRelation,
+                 on_change: Callable[[Hashable, frozenset[str]], None] | None = None) -> None:
+        super().__init__()
+        self._relation = relation
+        self._on_change = on_change
+        self._by_area: dict[str, set[Hashable]] = {}  # area -> keys of the items naming it
+        self._indexed: dict[Hashable, frozenset[str]] = {}  # key -> the areas it is indexed under
+        self._rank: dict[Hashable, int] = {}  # key -> position in insertion order (increasing)
+        self._next_rank = 0
+
+    # --- index maintenance -------------------------------------------------------------------------------------
+    def _index(self, key: Hashable, areas: frozenset[str]) -> None:
+        self._indexed[key] = areas
+        for area in areas:
+            self._by_area.setdefault(area, set()).add(key)
+
+    def _unindex(self, key: Hashable) -> frozenset[str]:
+        areas = self._indexed.pop(key, frozenset())
+        for area in areas:
+            bucket = self._by_area[area]
+            bucket.discard(key)
+            if not bucket:
+                del self._by_area[area]
+        return areas
+
+    def _changed(self, key: Hashable, areas: frozenset[str]) -> None:
+        if self._on_change is not None:
+            self._on_change(key, areas)
+
+    def reindex(self, key: Hashable) -> None:
+        """Index the item under ``key`` again after its ``areas`` changed."""
+        old = self._unindex(key)
+        new = frozenset(dict.__getitem__(self, key).areas)
+        self._index(key, new)
+        self._changed(key, old | new)
+
+    # --- dict mutators -----------------------------------------------------------------------------------------
+    def __setitem__(self, key: Hashable, item: Any) -> None:
+        old: frozenset[str] = frozenset()
+        if key in self:
+            old = self._unindex(key)  # a dict keeps the position of a key assigned again
+        else:
+            self._rank[key] = self._next_rank
+            self._next_rank += 1
+        dict.__setitem__(self, key, item)
+        new = frozenset(item.areas)
+        self._index(key, new)
+        self._changed(key, old | new)
+
+    def __delitem__(self, key: Hashable) -> None:
+        dict.__delitem__(self, key)
+        del self._rank[key]
+        self._changed(key, self._unindex(key))
+
+    _MISSING = object()
+
+    def pop(self, key: Hashable, default: Any = _MISSING) -> Any:
+        if key in self:
+            item = dict.__getitem__(self, key)
+            del self[key]
+            return item
+        if default is ConflictIndex._MISSING:
+            raise KeyError(key)
+        return default
+
+    def popitem(self) -> tuple[Hashable, Any]:
+        key, item = dict.popitem(self)
+        del self._rank[key]
+        self._changed(key, self._unindex(key))
+        return key, item
+
+    def setdefault(self, key: Hashable, default: Any = None) -> Any:
+        if key not in self:
+            self[key] = default
+        return dict.__getitem__(self, key)
+
+    def update(self, *args: Any, **kwargs: Any) -> None:
+        for key, item in dict(*args, **kwargs).items():
+            self[key] = item
+
+    def __ior__(self, other: Any) -> ConflictIndex:
+        self.update(other)
+        return self
+
+    def clear(self) -> None:
+        while self:
+            self.popitem()
+
+    def copy(self) -> ConflictIndex:
+        return _rebuild_index(self._relation, list(self.items()))
+
+    def __reduce__(self):  # copies and pickles rebuild the index through __setitem__
+        return (_rebuild_index, (self._relation, list(self.items())))
+
+    # --- queries -----------------------------------------------------------------------------------------------
+    def conflicting_keys(self, areas: Iterable[str]) -> set[Hashable]:
+        """The keys of the items some of whose areas conflict with some area of ``areas`` (the relation is
+        symmetric: item area b conflicts with a exactly when b is among a's neighbours), in no particular order."""
+        by_area = self._by_area
+        keys: set[Hashable] = set()
+        if not by_area:
+            return keys
+        neighbours = self._relation.neighbours
+        for area in areas:
+            for near in neighbours(area):
+                bucket = by_area.get(near)
+                if bucket:
+                    keys.update(bucket)
+        return keys
+
+    def conflicting(self, areas: Iterable[str]) -> list[Any]:
+        """The items some of whose areas conflict with some area of ``areas``, in insertion order."""
+        keys = self.conflicting_keys(areas)
+        if not keys:
+            return []
+        get = dict.__getitem__
+        if len(keys) == 1:
+            return [get(self, next(iter(keys)))]
+        return [get(self, key) for key in sorted(keys, key=self._rank.__getitem__)]
+
+
+def _rebuild_index(relation: ConflictRelation, items: list[tuple[Hashable, Any]]) -> ConflictIndex:
+    table = ConflictIndex(relation)
+    table.update(items)
+    return table
 
 
 def _check_area(area: object) -> None:

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 from minifab.protocol.errors import ProtocolError
 
-VERSION = 1
+VERSION = 2
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
 MAX_AREAS = 1024
@@ -74,20 +74,25 @@ class Request(Message):
 
 @dataclass(frozen=True)
 class Grant(Message):
-    """Voter → requester: my vote for ``rid``, numbered ``grant`` (unique per voter, never reused)."""
+    """Voter → requester: my vote for ``rid``, numbered ``grant`` (unique per voter, never reused). ``inc`` echoes
+    the requester's highest incarnation the voter had heard of when it answered (a restarted requester counts only
+    answers to its new incarnation while it recovers a request)."""
 
     rid: str
     grant: int
+    inc: int = 0
 
     TAG: ClassVar[str] = "grant"
 
 
 @dataclass(frozen=True)
 class Queued(Message):
-    """Voter → requester: ``rid`` waits; ``blockers`` are the requests in its way at this voter."""
+    """Voter → requester: ``rid`` waits; ``blockers`` are the requests in its way at this voter; ``inc`` as in
+    `Grant`."""
 
     rid: str
     blockers: tuple[Blocker, ...]
+    inc: int = 0
 
     TAG: ClassVar[str] = "queued"
 

@@ -22,7 +22,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from minifab.protocol.conflicts import ConflictRelation
+from minifab.protocol.conflicts import ConflictIndex, ConflictRelation
 from minifab.protocol.errors import ProtocolError
 from minifab.protocol.messages import (
     MAX_AREAS,
@@ -105,6 +105,11 @@ class NodeConfig:
     cluster must be given the same committee, like the same roster. ``retransmit_after`` is the floor of the adaptive
     retransmission timeout (RFC 6298 style: smoothed round trip + 4 × its deviation, Karn's rule, capped at
     ``max_backoff``); ``adaptive_retransmit=False`` keeps it fixed.
+
+    ``lazy_held``: a request's record is written right after it is sent (`flush_after_request`, overlapping the
+    round trip), and its grant is reported without waiting for the disk: one fsync less before `Granted`. A restart
+    then recovers such requests from the voters (`start`). Off by default: a recovery can stall (never break safety)
+    while a voter is removed for good, since its votes are then unknown (docs/protocol.md, "Lazy held").
     """
 
     retransmit_after: float = 0.05  # first retransmission of an unanswered message (floor of the adaptive timeout)
@@ -116,6 +121,7 @@ class NodeConfig:
     voters: tuple[str, ...] | None = None  # the voter committee (None: the whole roster)
     adaptive_retransmit: bool = True
     seq_block: int = 4  # request ids reserved ahead on disk (extended with ordinary commits)
+    lazy_held: bool = False
 
 
 # ------------------------------------------------------------------------------------------------------ inner state
@@ -141,6 +147,10 @@ class _Own:
     probe_at: float = 0.0
     probe_interval: float = 0.0
     deadlock_at: float = float("-inf")
+    durable: bool = True  # its record is on disk (a new request's record is written lazily: False until then)
+    lazy: bool = False  # created with ``lazy_held``: its "held" may not reach the disk before `Granted`
+    recovering: bool = False  # pending at a restart: maybe held before the crash, resolved by the voters' answers
+    denied: set[str] = field(default_factory=set)  # recovering: voters that answered the new incarnation "queued"
 
     def record(self) -> dict[str, Any]:
         return {
@@ -149,6 +159,7 @@ class _Own:
             "areas": sorted(self.areas),
             "state": self.state,
             "keep": sorted(self.keep),
+            **({"lazy": True} if self.lazy else {}),
         }
 
     def blocking_couriers(self, me: str) -> set[str]:
@@ -291,8 +302,14 @@ class ReservationNode:
         self._must_commit = False
         self.ghost_requests: frozenset[str] = frozenset()  # ids released at start: sent (maybe) but never persisted
         # voter side
-        self._grants: dict[str, _Ballot] = {}
-        self._waiting: dict[str, _Ballot] = {}
+        # rid -> ballot, indexed by area: scheduling looks only at ballots that can conflict (same order as a scan)
+        self._grants: ConflictIndex = ConflictIndex(conflicts, self._voter_tables_changed)
+        self._waiting: ConflictIndex = ConflictIndex(conflicts, self._voter_tables_changed)
+        # waiting rid -> (an older conflicting waiting request exists, rids of the conflicting grants), kept by
+        # `_schedule` for the waiting requests not in `_dirty` (those near a change of either table since)
+        self._status: dict[str, tuple[bool, tuple[str, ...]]] = {}
+        self._dirty: set[str] = set()
+        self._view: tuple[tuple[tuple[str, frozenset[str]], ...], tuple[tuple[str, frozenset[str]], ...]] | None = None
         self._tombs: dict[str, set[int]] = {}
         self._low_water: dict[str, int] = {}
         self._forced: dict[str, int] = {}
@@ -315,16 +332,31 @@ class ReservationNode:
     def incarnation(self) -> int:
         return self._incarnation
 
+    @property
+    def flush_after_request(self) -> bool:
+        """Whether the runner should `flush` right after sending a request (``NodeConfig.lazy_held``)."""
+        return self.config.lazy_held
+
+    @property
+    def recovering(self) -> dict[str, frozenset[str]]:
+        """Requests pending at the last restart and not yet resolved (each ends in `Granted` or `Refused`): until
+        then the courier may physically occupy their areas, so the agents layer waits before it moves."""
+        return {rid: own.areas for rid, own in self._own.items() if own.recovering}
+
     def pending_requests(self) -> dict[str, frozenset[str]]:
-        """This courier's requests still waiting for a majority: request id → areas."""
-        return {o.rid: o.areas for o in self._own.values() if o.state == "pending"}
+        """This courier's requests still waiting for a majority (recovering ones excluded): request id → areas."""
+        return {o.rid: o.areas for o in self._own.values() if o.state == "pending" and not o.recovering}
 
     def voter_grants(self) -> dict[str, tuple[str, frozenset[str]]]:
         """The grants this voter holds: request id → (courier, areas)."""
         return {rid: (b.requester, b.areas) for rid, b in self._grants.items()}
 
     def start(self, now: float) -> list[Output]:
-        """(Re)start: load persisted state, withdraw requests that were pending, resume unfinished releases."""
+        """(Re)start: load persisted state, recover requests that were pending, resume unfinished releases.
+
+        A request on disk as "pending" may have been held before the crash (its "held" is written lazily, see
+        `_deferrable`): it is asked of the voters again, in the new incarnation, and becomes held (`Granted`) when the
+        answers show it may be held, or is withdrawn (`Refused`) once they show it cannot have been (`recovering`)."""
         if self._started:
             raise ProtocolError(f"node {self.node_id!r} is already started")
         state = self.store.load()
@@ -347,7 +379,7 @@ class ReservationNode:
                 self._max_inc[rec["requester"]] = max(self._max_inc.get(rec["requester"], 0), rec["inc"])
             for ballot in sorted(self._grants.values(), key=lambda b: b.priority):
                 # Reconcile: the requester counts it if still pending, frees it if long finished.
-                self._send(ballot.requester, Grant(self.node_id, self._clock, ballot.rid, ballot.grant or 0))
+                self._send(ballot.requester, self._grant_message(ballot))
             for op, courier in state.forces.items():
                 force = _Force(courier)
                 for peer in self.peers:
@@ -359,15 +391,26 @@ class ReservationNode:
             self._forced = dict(state.forced)
             for rid, rec in sorted(state.own.items(), key=lambda kv: kv[1]["seq"]):
                 own = _Own(
-                    rid, rec["seq"], rec["ts"], frozenset(rec["areas"]), rec["state"], frozenset(rec["keep"]), now
+                    rid, rec["seq"], rec["ts"], frozenset(rec["areas"]), rec["state"], frozenset(rec["keep"]), now,
+                    lazy=bool(rec.get("lazy", False)),
                 )
                 self._next_seq = max(self._next_seq, own.seq + 1)
                 self._clock = max(self._clock, own.ts)
                 self._own[rid] = own
-                if own.state == "pending":
+                if own.state == "pending" and not own.lazy:  # never granted: its Granted needed "held" on disk
                     self._out.append(Refused(rid, own.areas, "restarted before the grant; request again"))
                     self.counters["refused"] += 1
                     self._begin_release(own, frozenset(), now)
+                elif own.state == "pending":
+                    own.recovering = True
+                    self.counters["recovering"] += 1
+                    own.probe_at = now + self.config.deadlock_after
+                    own.probe_interval = self.config.deadlock_after
+                    self._to_voters(self._request_message(own))
+                    timeout = self._rto()
+                    for peer in self.voter_peers:
+                        own.backoff[peer] = timeout
+                        own.due[peer] = now + timeout
                 elif own.state == "done" or own.keep != own.areas:
                     self._begin_release(own, own.keep, now)
             # Requests possibly sent but not yet on disk when the node stopped (their record is written lazily):
@@ -404,7 +447,8 @@ class ReservationNode:
                 self._out.append(Refused(rid, wanted, reason))
                 return
             self._clock += 1
-            own = _Own(rid, seq, self._clock, wanted, "pending", wanted, now)
+            own = _Own(rid, seq, self._clock, wanted, "pending", wanted, now, durable=False,
+                       lazy=self.config.lazy_held)
             own.probe_at = now + self.config.deadlock_after
             own.probe_interval = self.config.deadlock_after
             self._own[rid] = own
@@ -439,12 +483,13 @@ class ReservationNode:
         return self._event(now, run)
 
     def withdraw(self, request_id: str, now: float) -> list[Output]:
-        """Abandon a pending request (e.g. to resolve a deadlock): `Refused(..., "withdrawn")`. Held ones: no-op."""
+        """Abandon a pending request (e.g. to resolve a deadlock): `Refused(..., "withdrawn")`. Held and recovering
+        ones: no-op."""
         self._require_started()
 
         def run() -> None:
             own = self._own.get(request_id)
-            if own is None or own.state != "pending":
+            if own is None or own.state != "pending" or own.recovering:  # recovering: maybe held, never withdrawn
                 return
             self.counters["withdrawn"] += 1
             self.counters["refused"] += 1
@@ -615,6 +660,9 @@ class ReservationNode:
                 self._broken = str(error) or type(error).__name__
                 self._out = []
                 raise
+            for op, args in batch.ops:
+                if op == "put_own" and (own := self._own.get(args[0])) is not None:
+                    own.durable = True
 
         out, self._out = self._out, []
         self._held = None
@@ -623,9 +671,16 @@ class ReservationNode:
     def _deferrable(self, outputs: list[Output]) -> bool:
         """Whether no output of this event depends on its durable changes, so that their commit can wait for the
         next event that commits: true when the event only sends requests, queue reports, inquiries and probes
-        (a new request and this node's vote for its own request, typically) and tells the agents layer nothing."""
+        (a new request and this node's vote for its own request, typically), or reports a grant of a request whose
+        record is already on disk. That record says "pending" until the deferred "held" reaches the disk; a restart
+        in between recovers it from the voters, who keep their votes (`start`), so the courier never loses an area
+        it may physically occupy."""
         for item in outputs:
-            if not isinstance(item, Send) or not item.data.startswith(_DEFERRABLE_PREFIXES):
+            if isinstance(item, Granted):
+                own = self._own.get(item.request_id)
+                if own is None or not own.lazy or not own.durable:
+                    return False
+            elif not isinstance(item, Send) or not item.data.startswith(_DEFERRABLE_PREFIXES):
                 return False
         return True
 
@@ -773,16 +828,23 @@ class ReservationNode:
             return
         if own is None or own.state != "pending":
             return
+        if own.recovering and msg.inc < self._incarnation:
+            self.counters["ignored_old_answer"] += 1  # sent before the crash: maybe relinquished since
+            return
         if msg.grant <= own.relinquished.get(voter, -1):
             self._send(voter, Relinquish(self.node_id, self._clock, self._incarnation, own.rid, msg.grant))
             return
         self._rtt_sample(own, voter, now)
         own.votes[voter] = max(msg.grant, own.votes.get(voter, -1))
         own.queued.pop(voter, None)
+        own.denied.discard(voter)
         if len(own.votes) >= self.quorum:
             own.state = "held"
             own.due.clear()
             own.queued.clear()
+            if own.recovering:
+                own.recovering = False
+                self.counters["recovered_held"] += 1
             self._batch.put_own(own.rid, own.record())
             self.counters["granted"] += 1
             self._out.append(Granted(own.rid, own.areas))
@@ -792,6 +854,20 @@ class ReservationNode:
         voter = msg.sender
         if own is None or own.state != "pending" or voter in own.votes:
             return
+        if own.recovering:
+            if msg.inc < self._incarnation:
+                self.counters["ignored_old_answer"] += 1
+                return
+            # Every vote of a request held before the crash is still given (votes last until released): once
+            # more than K - quorum voters say "not granted", no quorum can have granted it, so it was never held.
+            own.denied.add(voter)
+            if len(own.denied) > len(self.voters) - self.quorum:
+                own.recovering = False
+                self.counters["recovered_refused"] += 1
+                self.counters["refused"] += 1
+                self._out.append(Refused(own.rid, own.areas, "restarted before the grant; request again"))
+                self._begin_release(own, frozenset(), now)
+                return
         self._rtt_sample(own, voter, now)
         own.queued[voter] = msg.blockers
         if voter != self.node_id:
@@ -802,7 +878,7 @@ class ReservationNode:
         voter = msg.sender
         if own is None:
             return
-        if own.state == "held":
+        if own.state == "held" or own.recovering:  # a recovering request may be held: it never gives a vote back
             self._send(voter, Held(self.node_id, self._clock, own.rid, msg.grant))
         elif own.state == "pending" and msg.grant >= own.votes.get(voter, -1):
             # Yield: never count this vote (or any older one of this voter) again, then give it back.
@@ -892,6 +968,10 @@ class ReservationNode:
             self._out.append(Released(gone))
 
     # ----------------------------------------------------------------------------------------------- voter side
+    def _grant_message(self, ballot: _Ballot) -> Grant:
+        """This voter's vote for ``ballot``, echoing the requester's newest incarnation it has heard of."""
+        return Grant(self.node_id, self._clock, ballot.rid, ballot.grant or 0, self._max_inc.get(ballot.requester, 0))
+
     def _stale(self, requester: str, inc: int, seq: int) -> bool:
         if inc <= self._forced.get(requester, -1):
             return True
@@ -917,6 +997,24 @@ class ReservationNode:
         self._tombs.setdefault(requester, set()).add(seq)
         self._batch.add_tombstone(requester, seq)
 
+    def _voter_tables_changed(self, rid: str, areas: frozenset[str]) -> None:
+        """A ballot with ``areas`` entered or left `_grants` or `_waiting` (or its areas changed): the status of
+        every waiting request conflicting with them, and its own, must be computed again."""
+        self._dirty.add(rid)
+        self._dirty.update(self._waiting.conflicting_keys(areas))
+        self._view = None
+
+    def voter_view(self) -> tuple[tuple[tuple[str, frozenset[str]], ...], tuple[tuple[str, frozenset[str]], ...]]:
+        """This voter's grants and queue as (courier, areas), oldest request first: the ``voter_grants`` and
+        ``voter_queue`` of `snapshot` without building the rest of it (the agents layer reads it often). The same
+        object is returned until a grant or a waiting request changes."""
+        if self._view is None:
+            self._view = (
+                tuple((b.requester, b.areas) for b in sorted(self._grants.values(), key=lambda b: b.priority)),
+                tuple((b.requester, b.areas) for b in sorted(self._waiting.values(), key=lambda b: b.priority)),
+            )
+        return self._view
+
     def _on_request(self, msg: Request, now: float) -> None:
         requester = msg.sender
         self._note_incarnation(requester, msg.inc)
@@ -927,21 +1025,30 @@ class ReservationNode:
         rid = msg.rid
         granted = self._grants.get(rid)
         if granted is not None:
-            self._send(requester, Grant(self.node_id, self._clock, rid, granted.grant or 0))
+            if msg.inc > granted.inc:  # asked again by a restarted requester (recovery): its old relinquish is void
+                granted.inc = msg.inc
+                self._batch.put_grant(rid, granted.record())
+            self._send(requester, self._grant_message(granted))
             return
         ballot = self._waiting.get(rid)
+        if ballot is not None and msg.inc > ballot.inc:
+            ballot.inc = msg.inc
         if ballot is None:
             ballot = _Ballot(rid, requester, msg.inc, msg.seq, msg.ts, msg.areas)
             self._waiting[rid] = ballot
             self._schedule(now)
             if rid in self._grants:
                 return
-        self._send(requester, Queued(self.node_id, self._clock, rid, self._blockers(ballot)))
+        echo = self._max_inc.get(requester, 0)
+        self._send(requester, Queued(self.node_id, self._clock, rid, self._blockers(ballot), echo))
 
     def _on_relinquish(self, msg: Relinquish, now: float) -> None:
         self._note_incarnation(msg.sender, msg.inc)
         ballot = self._grants.get(msg.rid)
         if ballot is None or ballot.grant != msg.grant:
+            return
+        if msg.inc < ballot.inc:  # from before the requester restarted: the recovery may have counted this vote
+            self._ignore("old_relinquish")
             return
         del self._grants[msg.rid]
         self._batch.delete_grant(msg.rid)
@@ -968,6 +1075,7 @@ class ReservationNode:
             remaining = ballot.areas & msg.keep
             if remaining:
                 ballot.areas = remaining
+                (self._grants if ballot.grant is not None else self._waiting).reindex(ballot.rid)
                 if ballot.grant is not None:
                     self._batch.put_grant(ballot.rid, ballot.record())
             else:
@@ -1008,7 +1116,11 @@ class ReservationNode:
             self._batch.delete_force(op)
         self._schedule(now)
 
-    def _conflicting(self, ballot: _Ballot, others: Iterable[_Ballot]) -> list[_Ballot]:
+    def _conflicting(self, ballot: _Ballot, others: Iterable[_Ballot] | ConflictIndex) -> list[_Ballot]:
+        """The ballots of ``others`` (a `ConflictIndex` is searched through its area index, in its order) of other
+        couriers whose areas conflict with ``ballot``'s."""
+        if isinstance(others, ConflictIndex):
+            others = others.conflicting(ballot.areas)
         return [
             o for o in others if o.requester != ballot.requester and self.conflicts.sets_conflict(o.areas, ballot.areas)
         ]
@@ -1017,19 +1129,55 @@ class ReservationNode:
         """What ``ballot`` really waits for here: conflicting grants that will not yield to it (older, or known to
         be held) and older conflicting waiting requests. Younger unheld grants yield on inquiry, so they are left
         out (they would only make deadlock probes see cycles that the protocol resolves by itself)."""
-        older = [w for w in self._waiting.values() if w.priority < ballot.priority]
-        hard = [g for g in self._grants.values() if g.held or g.priority < ballot.priority]
-        found = self._conflicting(ballot, hard) + self._conflicting(ballot, older)
+        hard = [g for g in self._conflicting(ballot, self._grants) if g.held or g.priority < ballot.priority]
+        older = [w for w in self._conflicting(ballot, self._waiting) if w.priority < ballot.priority]
+        found = hard + older
         return tuple(Blocker(b.requester, b.rid, b.ts) for b in found[:MAX_PATH])
 
     def _schedule(self, now: float) -> None:
         """Grant every waiting request, oldest first, that conflicts with no grant and no older waiting request;
-        then ask younger, not-held grants standing in an older request's way to yield."""
-        still_waiting: list[_Ballot] = []
-        for ballot in sorted(self._waiting.values(), key=lambda b: b.priority):
-            if self._conflicting(ballot, self._grants.values()) or self._conflicting(ballot, still_waiting):
-                still_waiting.append(ballot)
+        then ask younger, not-held grants standing in an older request's way to yield.
+
+        Taken oldest first, an older waiting request that conflicts with ``ballot`` ends up either granted or still
+        waiting, and blocks ``ballot`` either way; so ``ballot`` is granted exactly when it conflicts with no older
+        waiting request and no grant held before this call. A request left waiting with no older conflicting one is
+        in the way of no grant made by this call (a new grant conflicting with it would be older than it), so only
+        earlier grants are asked to yield for it. Each waiting request's status (an older conflicting waiting
+        request? which conflicting grants?) changes only when a conflicting ballot enters or leaves a table, so it
+        is kept (`_status`) and computed again, through the area indexes, only for the requests near such a change
+        (`_dirty`, from `_voter_tables_changed`).
+        """
+        grants, waiting, status = self._grants, self._waiting, self._status
+        sets_conflict = self.conflicts.sets_conflict
+        for rid in self._dirty:
+            ballot = waiting.get(rid)
+            if ballot is None:
+                status.pop(rid, None)
                 continue
+            me, areas, priority = ballot.requester, ballot.areas, ballot.priority
+            if any(
+                (other := waiting[key]).requester != me and other.priority < priority
+                and sets_conflict(other.areas, areas)
+                for key in waiting.conflicting_keys(areas)
+            ):
+                status[rid] = (True, ())
+                continue
+            status[rid] = (False, tuple(
+                key for key in grants.conflicting_keys(areas)
+                if (grant := grants[key]).requester != me and sets_conflict(grant.areas, areas)
+            ))
+        self._dirty.clear()
+        grantable: list[_Ballot] = []
+        wanted: set[str] = set()
+        for ballot in waiting.values():
+            older_first, in_way = status[ballot.rid]
+            if older_first:
+                continue  # an older waiting request goes first
+            if not in_way:
+                grantable.append(ballot)
+            elif all((g := grants[key]).priority > ballot.priority and not g.held for key in in_way):
+                wanted.update(in_way)
+        for ballot in sorted(grantable, key=lambda b: b.priority):
             del self._waiting[ballot.rid]
             ballot.grant = self._next_grant
             self._next_grant += 1
@@ -1037,14 +1185,7 @@ class ReservationNode:
             self._batch.set_meta("next_grant", self._next_grant)
             self._batch.put_grant(ballot.rid, ballot.record())
             self.counters["votes_granted"] += 1
-            self._send(ballot.requester, Grant(self.node_id, self._clock, ballot.rid, ballot.grant))
-        wanted: set[str] = set()
-        for index, ballot in enumerate(still_waiting):
-            if self._conflicting(ballot, still_waiting[:index]):
-                continue  # an older waiting request goes first
-            in_way = self._conflicting(ballot, self._grants.values())
-            if in_way and all(g.priority > ballot.priority and not g.held for g in in_way):
-                wanted.update(g.rid for g in in_way)
+            self._send(ballot.requester, self._grant_message(ballot))
         for grant in self._grants.values():
             if grant.rid not in wanted:
                 grant.inquire_at = None

@@ -163,6 +163,8 @@ class NodeRunner:
         request_id, outputs = self.node.request(tuple(areas), now)
         self._waiting.setdefault(request_id, self._loop.create_future())
         self._apply(outputs)
+        if getattr(self.node, "flush_after_request", False):  # write the record while the request is in flight
+            self._step(lambda t: self.node.flush(t))
         return request_id
 
     async def wait_for(self, request_id: Any, areas: Sequence[str], timeout: float | None = None) -> Any:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import random
+import zlib
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -146,6 +147,9 @@ class Cluster:
         self.stores: dict[str, Store] = {n: store_factory(n) for n in roster}
         self.nodes: dict[str, ReservationNode] = {}
         self.crashed_holdings: dict[str, frozenset[str]] = {}  # crashed courier -> areas it physically occupies
+        # restarted courier -> areas it physically occupies that its node is still recovering (not yet held again)
+        self.unrecovered: dict[str, frozenset[str]] = {}
+        self._recovering: dict[str, dict[str, frozenset[str]]] = {}  # restarted courier -> requests it recovers
         self.removed: set[str] = set()
         self.listeners: list[OutputListener] = []
         self.violations: list[str] = []
@@ -168,12 +172,18 @@ class Cluster:
             node, self.roster, self.conflicts, self.stores[node], self.node_config, voters=self.voters
         )
         self.nodes[node] = instance
-        self._handle(node, instance.start(self.loop.now))
-        if instance.held != physically_held:
+        outputs = instance.start(self.loop.now)
+        recovering = instance.recovering
+        self._recovering[node] = dict(recovering)
+        self.unrecovered[node] = physically_held - instance.held
+        maybe = frozenset().union(*recovering.values())
+        regranted = frozenset().union(*(item.areas for item in outputs if isinstance(item, Granted)))  # recovered
+        if not instance.held <= physically_held | regranted or not self.unrecovered[node] <= maybe:
             self.violations.append(
-                f"t={self.loop.now:.6f}: {node} restarted holding {sorted(instance.held)}"
-                f" but physically occupies {sorted(physically_held)}"
+                f"t={self.loop.now:.6f}: {node} restarted holding {sorted(instance.held)}, recovering"
+                f" {sorted(maybe)}, but physically occupies {sorted(physically_held)}"
             )
+        self._handle(node, outputs)
         self._touched.add(node)
 
     def crash(self, node: str) -> None:
@@ -181,7 +191,8 @@ class Cluster:
         if instance is None:
             return
         self._absorb_counters(instance)
-        self.crashed_holdings[node] = instance.held
+        self.crashed_holdings[node] = instance.held | self.unrecovered.pop(node, frozenset())
+        self._recovering.pop(node, None)
         self._timer_token[node] = self._timer_token.get(node, 0) + 1
         self._timer_at.pop(node, None)
 
@@ -197,8 +208,14 @@ class Cluster:
 
     # --------------------------------------------------------------------------------------------- operations
     def request(self, node: str, areas: frozenset[str]) -> str:
+        """Request. With ``lazy_held``, half of the requests (by id) are flushed at once, as `NodeRunner` does after
+        sending, so that their grant is reported without a commit and a crash can find them "pending" on disk while
+        held; the other half reach the disk with their grant."""
         rid, out = self.nodes[node].request(areas, self.loop.now)
         self._after(node, out)
+        instance = self.nodes.get(node)
+        if instance is not None and instance.flush_after_request and zlib.crc32(rid.encode()) % 2:
+            self._after(node, instance.flush(self.loop.now))
         return rid
 
     def release(self, node: str, areas: frozenset[str]) -> None:
@@ -227,9 +244,27 @@ class Cluster:
                 for target in targets:
                     self.network.send(node, target, item.data, self._deliver)
             else:
+                self._note_recovery(node, item)
                 for listener in self.listeners:
                     listener(node, item)
         self._arm(node)
+
+    def _note_recovery(self, node: str, item: Output) -> None:
+        """A restarted courier's occupied areas stay in `holdings` until held again; withdrawing one is a violation."""
+        rids = self._recovering.get(node)
+        if not rids or getattr(item, "request_id", None) not in rids:
+            return
+        del rids[item.request_id]
+        left = self.unrecovered.get(node, frozenset())
+        if isinstance(item, Granted):
+            self.unrecovered[node] = left - item.areas
+        elif isinstance(item, Refused):
+            lost = (item.areas & left) - frozenset().union(*rids.values())  # no other recovering request covers
+            if lost:
+                self.violations.append(
+                    f"t={self.loop.now:.6f}: {node} withdrew {item.request_id} at recovery, but physically occupies"
+                    f" {sorted(lost)}"
+                )
 
     def _arm(self, node: str) -> None:
         instance = self.nodes.get(node)
@@ -259,7 +294,7 @@ class Cluster:
     # ------------------------------------------------------------------------------------------------ checks
     def holdings(self) -> dict[str, frozenset[str]]:
         """Areas each courier physically may occupy now: live nodes' holdings and crashed couriers' last ones."""
-        out = {n: inst.held for n, inst in self.nodes.items()}
+        out = {n: inst.held | self.unrecovered.get(n, frozenset()) for n, inst in self.nodes.items()}
         out.update(self.crashed_holdings)
         return out
 
@@ -452,6 +487,7 @@ class SimResult:
     removed: list[str]
     voters: int = 0
     lost_in_crash: int = 0
+    recovered: int = 0  # lazy requests found pending at a restart and recovered from the voters
 
     @property
     def ok(self) -> bool:
@@ -624,6 +660,7 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         removed=removed,
         voters=len(voters) if voters is not None else n,
         lost_in_crash=log.lost_in_crash,
+        recovered=totals["recovering"],
     )
 
 
@@ -666,6 +703,12 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5)),
     "committee_contended": ScenarioConfig(
         nodes=(5, 8), committee=(3, 5), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)
+    ),
+    # lazy "held" (NodeConfig.lazy_held): restarts recover requests from the voters. No removals: with a voter gone
+    # for good a recovery can stall (liveness only), see docs/protocol.md "Lazy held".
+    "lazy": ScenarioConfig(node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0),
+    "lazy_committee": ScenarioConfig(
+        nodes=(4, 9), committee=(1, 5), node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0
     ),
 }
 """Named scenario families; ``mixed`` (see :func:`scenario_for`) rotates through them by seed."""

@@ -310,11 +310,12 @@ def bench_one(
     voters: int | None = None,
     durability: str = "full",
     gap_ms: float = 5.0,
+    lazy_held: bool = False,
 ) -> dict[str, Any]:
     areas = [f"U{i}" for i in range(size)] + ["X"]
     committee = committee_of(size, voters)
     t_start = time.monotonic()
-    args = [*agent_args, "--durability", durability]
+    args = [*agent_args, "--durability", durability, *(["--lazy-held"] if lazy_held else [])]
     if committee is not None:
         args += ["--voters", ",".join(committee)]
     with contextlib.ExitStack() as stack:
@@ -363,6 +364,7 @@ def bench_one(
         "committee": committee,
         "durability": durability,
         "uncontended_gap_ms": gap_ms,
+        "lazy_held": lazy_held,
         "message_bound": 2 * (size - 1) if committee is None else 2 * voter_count,
         "uncontended_ms": {"p50": percentile(latencies, 50), "p99": percentile(latencies, 99), "n": len(latencies)},
         "contended_ms": {"p50": percentile(c_lat, 50), "p99": percentile(c_lat, 99), "n": len(c_lat)},
@@ -398,13 +400,15 @@ def count_overlaps(intervals: Sequence[tuple[float, float]]) -> int:
 
 def print_table(rows: Sequence[dict[str, Any]]) -> None:
     header = (
-        f"{'agents':>6} {'voters':>6} {'durab.':>7} {'unc p50':>8} {'unc p99':>8} {'con p50':>8} {'con p99':>8} "
+        f"{'agents':>6} {'voters':>6} {'durab.':>7} {'lazy':>4} {'unc p50':>8} {'unc p99':>8} "
+        f"{'con p50':>8} {'con p99':>8} "
         f"{'msg/acq':>8} {'bound':>6} {'msg/cycle':>9} {'grants/s':>9} {'con g/s':>8} {'con msg/g':>9}"
     )
     print(header)
     for r in rows:
         print(
-            f"{r['agents']:>6} {r['voters']:>6} {r['durability']:>7} {r['uncontended_ms']['p50']:>8.2f} "
+            f"{r['agents']:>6} {r['voters']:>6} {r['durability']:>7} {'yes' if r.get('lazy_held') else 'no':>4} "
+            f"{r['uncontended_ms']['p50']:>8.2f} "
             f"{r['uncontended_ms']['p99']:>8.2f} {r['contended_ms']['p50']:>8.2f} {r['contended_ms']['p99']:>8.2f} "
             f"{r['messages_per_acquire']:>8.1f} {r['message_bound']:>6} {r['messages_per_cycle']:>9.1f} "
             f"{r['grants_per_s']:>9.1f} {r['contended_grants_per_s']:>8.1f} {r['contended_messages_per_grant']:>9.1f}"
@@ -434,6 +438,7 @@ def _growth_groups(rows: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
         kind = "all voters" if r["voters"] == r["agents"] else f"committee of {r['voters']}"
+        kind += ", lazy held" if r.get("lazy_held") else ""
         groups.setdefault((kind, r["durability"]), []).append(r)
     return [(f"{kind}, durability {dur}", sorted(g, key=lambda r: r["agents"])) for (kind, dur), g in groups.items()]
 
@@ -486,6 +491,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="full",
         help="comma-separated store durabilities to run: full (fsync each commit), process (default: full)",
     )
+    parser.add_argument(
+        "--lazy-held",
+        default="off",
+        choices=["off", "on", "both"],
+        help="NodeConfig.lazy_held for every agent: a grant is reported one fsync earlier (default off)",
+    )
     parser.add_argument("--json", type=Path, help="write the rows as JSON to this file")
     parser.set_defaults(func=run)
 
@@ -507,10 +518,12 @@ def run(args: argparse.Namespace) -> int:
     if not durabilities or any(d not in ("full", "process") for d in durabilities):
         raise InputError(f"--durability {args.durability!r}: expected a comma-separated list of full, process")
     rows = []
-    for durability in durabilities:
+    lazies = {"off": [False], "on": [True], "both": [False, True]}[args.lazy_held]
+    for durability, lazy in itertools.product(durabilities, lazies):
         for size in sizes:
             for voters in [None] + ([args.voters] if 0 < args.voters < size else []):
                 label = "all voters" if voters is None else f"committee of {voters}"
+                label += ", lazy held" if lazy else ""
                 print(f"bench protocol: {size} agents, {label}, durability {durability} ...", flush=True)
                 rows.append(
                     bench_one(
@@ -524,6 +537,7 @@ def run(args: argparse.Namespace) -> int:
                         voters=voters,
                         durability=durability,
                         gap_ms=args.gap_ms,
+                        lazy_held=lazy,
                     )
                 )
     print_table(rows)

@@ -67,6 +67,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="full: fsync every commit (default); process: synchronous=NORMAL, survives process crashes only",
     )
     parser.add_argument(
+        "--lazy-held",
+        action="store_true",
+        help="report a grant without waiting for the disk (NodeConfig.lazy_held; docs/protocol.md, \"Lazy held\")",
+    )
+    parser.add_argument(
         "--retransmit-ms", type=float, help="first retransmission of an unanswered message (node default if unset)"
     )
     parser.add_argument("--acquire-timeout", type=float, default=60.0, help="seconds before a request is withdrawn")
@@ -129,14 +134,15 @@ def build_node(
     retransmit_ms: float | None = None,
     voters: tuple[str, ...] | None = None,
     durability: str = "full",
+    lazy_held: bool = False,
 ) -> Any:
     """The core's `ReservationNode` over a durable `SqliteStore`."""
     from minifab.protocol.node import NodeConfig, ReservationNode
     from minifab.protocol.store import SqliteStore
 
-    config = NodeConfig(voters=voters)
+    config = NodeConfig(voters=voters, lazy_held=lazy_held)
     if retransmit_ms is not None:
-        config = NodeConfig(retransmit_after=retransmit_ms / 1000, voters=voters)
+        config = NodeConfig(retransmit_after=retransmit_ms / 1000, voters=voters, lazy_held=lazy_held)
 
     try:
         db.parent.mkdir(parents=True, exist_ok=True)
@@ -356,7 +362,7 @@ async def serve(args: argparse.Namespace) -> int:
         multicast_scouting=args.multicast,
     )
     voters = parse_voters(args.voters, roster)
-    node = build_node(node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability)
+    node = build_node(node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability, args.lazy_held)
     transport = CountingTransport(args.factory, node_id, roster, settings)
     runner = NodeRunner(node, transport)
     agent = Agent(runner, roster, args.acquire_timeout)
@@ -365,7 +371,8 @@ async def serve(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, agent.done.set)
     await runner.start()
-    emit("ready", node=node_id, held=to_jsonable(getattr(node, "held", [])), voters=list(node.voters))
+    emit("ready", node=node_id, held=to_jsonable(getattr(node, "held", [])), voters=list(node.voters),
+         recovering=to_jsonable(getattr(node, "recovering", {})))
     stdin_task = asyncio.ensure_future(read_stdin(agent))
     try:
         await agent.done.wait()

@@ -18,6 +18,7 @@ from minifab.protocol.store import MemoryStore
 
 RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
 XYZ = ["x", "y", "z"]
+LAZY = NodeConfig(lazy_held=True)
 
 
 def granted(cluster, node):
@@ -180,6 +181,7 @@ def test_restart_keeps_holdings_and_voter_grants_and_withdraws_pending(manual) -
     node = cluster.nodes["x"]
     assert node.held == {"A"} and node.incarnation == 2
     assert Refused(pending, frozenset({"C"}), "restarted before the grant; request again") in cluster.events["x"]
+    assert node.recovering == {}
     cluster.settle(rounds=5)
     blocked = cluster.request("z", {"B"})
     cluster.settle(rounds=5)
@@ -188,6 +190,78 @@ def test_restart_keeps_holdings_and_voter_grants_and_withdraws_pending(manual) -
     cluster.settle(rounds=5)
     assert [g.request_id for g in granted(cluster, "z")] == [blocked]
     assert held.startswith("x#")
+
+
+def test_grant_of_a_durable_request_commits_nothing_and_a_crash_recovers_it(manual) -> None:
+    """The "held" of a request whose record is on disk is written lazily: the restart asks the voters again, and
+    the area (which the courier may physically occupy) is never free for anybody else in between."""
+    cluster = manual(XYZ, RELATION, LAZY)
+    rid = cluster.request("x", {"A"})
+    cluster.take("x", cluster.nodes["x"].flush(cluster.now))  # what NodeRunner does right after sending
+    commits = cluster.stores["x"].commits
+    cluster.deliver_all()
+    assert granted(cluster, "x") == [Granted(rid, frozenset({"A"}))]
+    assert cluster.stores["x"].commits == commits  # Granted without waiting for the disk
+    assert cluster.stores["x"].load().own[rid]["state"] == "pending"
+    cluster.crash("x")
+    rival = cluster.request("z", {"B"})
+    cluster.settle(rounds=5)
+    assert granted(cluster, "z") == []
+    cluster.boot("x")
+    node = cluster.nodes["x"]
+    assert node.held == frozenset() and node.recovering == {rid: frozenset({"A"})}
+    cluster.settle(rounds=5)
+    assert node.held == {"A"} and node.recovering == {}
+    assert granted(cluster, "z") == []
+    cluster.take("x", node.release({"A"}, cluster.now))
+    cluster.settle(rounds=5)
+    assert [g.request_id for g in granted(cluster, "z")] == [rival]
+
+
+def test_recovery_withdraws_a_request_that_cannot_have_been_held(manual) -> None:
+    cluster = manual(XYZ, RELATION, LAZY)
+    cluster.request("z", {"B"})
+    cluster.deliver_all()
+    waiting = cluster.request("x", {"A"})  # conflicts with z's B: queued everywhere
+    cluster.take("x", cluster.nodes["x"].flush(cluster.now))
+    cluster.deliver_all()
+    assert granted(cluster, "x") == []
+    cluster.crash("x")
+    cluster.boot("x")
+    node = cluster.nodes["x"]
+    assert node.recovering == {waiting: frozenset({"A"})}
+    cluster.settle(rounds=5)
+    assert node.recovering == {} and node.held == frozenset()
+    assert Refused(waiting, frozenset({"A"}), "restarted before the grant; request again") in cluster.events["x"]
+    assert node.counters["recovered_refused"] == 1
+
+
+def test_recovery_ignores_answers_sent_before_the_crash(manual) -> None:
+    """A grant delayed from before the crash may have been given back since (relinquished): only answers to the new
+    incarnation count while recovering."""
+    cluster = manual(XYZ, RELATION, LAZY)
+    rid = cluster.request("x", {"A"})
+    cluster.take("x", cluster.nodes["x"].flush(cluster.now))
+    old = Grant("y", 50, rid, 0, 1)  # as y would have answered incarnation 1
+    cluster.crash("x")
+    cluster.boot("x")
+    node = cluster.nodes["x"]
+    before = node.counters["ignored_old_answer"]
+    cluster.take("x", node.receive(encode(old), "y", cluster.now))
+    assert node.counters["ignored_old_answer"] == before + 1 and node.recovering == {rid: frozenset({"A"})}
+
+
+def test_recovery_of_a_lazy_pending_request_free_area_ends_granted(manual) -> None:
+    """Recovering is conservative: a pending request whose area is free is granted (the agent then releases what it
+    does not occupy), and a request of the default (not lazy) kind is withdrawn at restart as before."""
+    cluster = manual(XYZ, RELATION, LAZY)
+    rid = cluster.request("x", {"C"})
+    cluster.take("x", cluster.nodes["x"].flush(cluster.now))
+    cluster.wire.clear()  # lost before anyone heard it
+    cluster.crash("x")
+    cluster.boot("x")
+    cluster.settle(rounds=5)
+    assert Granted(rid, frozenset({"C"})) in cluster.events["x"] and cluster.nodes["x"].held == {"C"}
 
 
 def test_lost_messages_are_retransmitted(manual) -> None:

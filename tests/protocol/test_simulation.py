@@ -37,6 +37,8 @@ FAMILY_SEEDS = [
     ("contended", 25),
     ("committee", 120),
     ("committee_contended", 30),
+    ("lazy", 100),
+    ("lazy_committee", 60),
 ]
 
 
@@ -51,6 +53,8 @@ def test_other_scenario_families_are_safe_and_live(family: str, seeds: int) -> N
         assert any(v < n for v, n in sizes)  # real committees (non-voters present), of several sizes
         assert len({v for v, _ in sizes}) >= 3
         assert sum(r.crashes for r in results) > 0 and sum(len(r.removed) for r in results) > 0
+    if family.startswith("lazy"):
+        assert sum(r.recovered for r in results) > 0  # restarts found lazily held requests and recovered them
 
 
 def test_ci_runs_at_least_2000_seeds() -> None:

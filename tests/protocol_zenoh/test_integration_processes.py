@@ -103,6 +103,31 @@ def test_sigkilled_holder_keeps_its_areas_until_it_restarts_and_releases(tmp_pat
         assert answer["areas"] == ["A"] and answer["t"] > released_at
 
 
+def test_lazy_held_sigkilled_holder_recovers_its_area_from_the_voters(tmp_path):
+    """With lazy held the grant is reported before "held" is on disk: a SIGKILL right after it leaves the request
+    "pending" on disk; the restart recovers it from the voters (nobody else gets A in between) and the holder
+    releases it afterwards."""
+    with Fleet(3, areas=["A", "B"], workdir=tmp_path, extra=["--lazy-held"]) as fleet:
+        fleet.wait_mesh(30)
+        holder, waiter, voter = fleet.agents
+        assert holder.request("acquire h A", "granted", 10)["areas"] == ["A"]
+        holder.kill()
+        voter.wait(lambda e: e["event"] == "peer" and e["peer"] == holder.node_id and not e["alive"], 10)
+        mark = waiter.mark()
+        waiter.send("acquire w A")
+        waiter.poll_snapshot(lambda s: any(w["areas"] == ["A"] for w in s["waiting"]), 10)
+        restart_mark = holder.mark()
+        holder.start()
+        ready = holder.wait("ready", 30, restart_mark)
+        assert ready["held"] == ["A"] or ready["recovering"], ready
+        if ready["held"] != ["A"]:  # recovered once the voters answer the new incarnation
+            holder.wait(lambda e: e["event"] == "granted" and e["areas"] == ["A"], 30, restart_mark)
+        assert not waiter.seen(granted, mark), "A was granted to another while its holder recovered it"
+        released_at = holder.request("release A", "releasing", 10)["t"]
+        answer = waiter.wait("granted", 20, mark)
+        assert answer["areas"] == ["A"] and answer["t"] > released_at
+
+
 def test_partitioned_minority_never_grants(tmp_path):
     """Five agents split 2 | 3 by endpoints: the majority side grants, the minority never does."""
     with Fleet(5, areas=["A", "B"], workdir=tmp_path, groups=[[0, 1], [2, 3, 4]],
