@@ -35,10 +35,10 @@ from minifab.agents.courier import (
     BrainConfig,
     BrainOutput,
     CourierBrain,
+    Occupancy,
     ReleaseAreas,
     RequestAreas,
     WithdrawRequest,
-    occupancy_from_snapshot,
 )
 from minifab.agents.courier_motion import MODE_CODES, Trajectory, TrajectoryCache
 from minifab.agents.courier_routing import RoutePlanner, conflict_relation
@@ -70,6 +70,7 @@ class FleetConfig:
     brain: BrainConfig = field(default_factory=BrainConfig)
     audit: str = "auto"  # "records" | "fast" | "auto"
     wait_bound: float = 60.0  # s: the documented bound on any single wait for a grant
+    voters: int | None = None  # size K of the voter committee (None: every courier votes); see `committee`
     progress: Callable[[str], None] | None = None
 
 
@@ -130,13 +131,22 @@ class FleetSim:
                                  extra={"seed": config.seed, "virtual_time": True})
         self._emit(self.header)
         self.units: dict[str, _Unit] = {}
+        self.voters = committee(self.ids, config.voters)
         checkers: dict = {}
         for cid, place in zip(self.ids, places, strict=True):
             brain = CourierBrain(layout, cid, self.missions, planner=self.planner, conflicts=self.conflicts,
                                  config=config.brain, controllers=checkers, wait_for_go=True)
-            node = ReservationNode(cid, self.ids, self.conflicts, MemoryStore(), config.node)
-            brain.occupancy_source = self._occupancy_of(cid, node)
+            node = ReservationNode(cid, self.ids, self.conflicts, MemoryStore(), config.node, voters=self.voters)
             self.units[cid] = _Unit(cid, brain, node, place)
+        # A courier's brain reads the occupancy its own node knows as a voter; a non-voter reads that of a committee
+        # voter (docs/fleet-sim.md, "Voter committee").
+        members = self.units[self.ids[0]].node.voters  # the committee (also when given as config.node.voters)
+        self._views: dict[str, ReservationNode] = {}  # courier -> the node whose voter state its brain reads
+        for index, cid in enumerate(self.ids):
+            unit = self.units[cid]
+            view = unit.node if unit.node.is_voter else self.units[members[index % len(members)]].node
+            self._views[cid] = view
+            unit.brain.occupancy_source = self._occupancy_of(cid, view)
         self._records: list[tuple[float, int, rec.Record]] = []
         self._seq = 0
         self.node_overlaps = 0
@@ -150,8 +160,17 @@ class FleetSim:
 
     @staticmethod
     def _occupancy_of(cid: str, node: ReservationNode):
-        """What courier ``cid``'s node knows of the others (its voter grants and queue), for its brain."""
-        return lambda: occupancy_from_snapshot(node.snapshot(), cid)
+        """What ``node`` (courier ``cid``'s own node if it votes, else a committee voter's) knows of the others (its
+        voter grants and queue), for courier ``cid``'s brain; built again only when that view changed."""
+        last: list = [None, None]  # the voter view seen last, the occupancy built from it
+
+        def source() -> Occupancy:
+            view = node.voter_view()
+            if last[0] is not view:
+                last[0], last[1] = view, _occupancy(view, cid)
+            return last[1]
+
+        return source
 
     @staticmethod
     def conflicts_of(layout: Layout):
@@ -188,8 +207,7 @@ class FleetSim:
                 outs = unit.node.withdraw(rid, now) if rid is not None else []
             else:  # pragma: no cover
                 raise TypeError(action)
-            self._outputs(unit, outs)
-        self._arm(unit)
+            self._outputs(unit, outs)  # arms the node's timer (only actions change the node here)
         self._motion(unit)
 
     def _outputs(self, unit: _Unit, outs: list) -> None:
@@ -201,7 +219,7 @@ class FleetSim:
                 continue
             busy = None
             if isinstance(item, Deadlock):
-                busy = occupancy_from_snapshot(unit.node.snapshot(), unit.id)
+                busy = voter_occupancy(self._views[unit.id], unit.id)
             before = frozenset(unit.node.held)
             self._execute(unit, unit.brain.on_protocol(self.loop.now, item, busy))
             if unit.node.held - before:
@@ -504,6 +522,7 @@ class FleetSim:
             "seed": self.config.seed,
             "layout": str(self.layout.path),
             "wait_bound_s": self.config.wait_bound,
+            "voters": list(self.units[self.ids[0]].node.voters),
             "audit": "records" if self.audit_states else "fast",
             "wall_seconds": round(wall, 3),
             "cache": self.cache.stats(),
@@ -520,6 +539,31 @@ class FleetSim:
                                               "longest_wait", "records")},
         })
         return out
+
+
+def voter_occupancy(node: ReservationNode, me: str) -> Occupancy:
+    """`occupancy_from_snapshot(node.snapshot(), me)` (the same mappings, in the same order) from the node's
+    `voter_view`, without building the whole snapshot."""
+    return _occupancy(node.voter_view(), me)
+
+
+def _occupancy(view, me: str) -> Occupancy:
+    maps: list[dict[str, set[str]]] = [{}, {}]
+    for index, pairs in enumerate(view):
+        for courier, areas in pairs:
+            if courier != me:
+                maps[index].setdefault(courier, set()).update(areas)
+    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
+
+
+def committee(ids: list[str], size: int | None) -> tuple[str, ...] | None:
+    """The voter committee of a fleet: ``size`` couriers spread evenly over the roster (``ids[i · N // K]``), or
+    ``None`` (every courier votes) when ``size`` is ``None`` or ≥ N."""
+    if size is None or size >= len(ids):
+        return None
+    if size < 1:
+        raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {size}")
+    return tuple(ids[i * len(ids) // size] for i in range(size))
 
 
 def simulate_fleet(layout: Layout, config: FleetConfig, **kwargs) -> dict[str, Any]:

@@ -523,10 +523,16 @@ class _Builder:
         transitions: list[Transition] = []
         ids = list(areas)
         linked: set[frozenset[str]] = set()
+        shapes = {area_id: area.shape for area_id, area in areas.items()}
+        boxes = {area_id: shape.bounds for area_id, shape in shapes.items()}
         for i, a_id in enumerate(ids):
+            ax0, ay0, ax1, ay1 = boxes[a_id]
             for b_id in ids[i + 1 :]:
+                bx0, by0, bx1, by1 = boxes[b_id]
+                if min(ax1, bx1) <= max(ax0, bx0) or min(ay1, by1) <= max(ay0, by0):
+                    continue  # bounding boxes at most touch: so do the polygons (overlap area 0)
                 a, b = areas[a_id], areas[b_id]
-                if a.shape.intersection(b.shape).area <= TOUCH_AREA:
+                if shapes[a_id].intersection(shapes[b_id]).area <= TOUCH_AREA:
                     continue
                 place = f"areas {a_id!r} and {b_id!r}"
                 centre, radius, overlap = geo.transition_goal(a.domain.polygon, b.domain.polygon)

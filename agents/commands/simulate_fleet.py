@@ -1,5 +1,6 @@
-"""`minifab simulate-fleet LAYOUT --couriers N --sim-seconds S --seed K [--record FILE.jsonl] [--json SUMMARY.json]`:
-the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of `minifab run`."""
+"""`minifab simulate-fleet LAYOUT --couriers N --sim-seconds S --seed K [--voters K] [--record FILE.jsonl]
+[--json SUMMARY.json]`: the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of
+`minifab run`."""
 
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--couriers", type=int, required=True, metavar="N")
     parser.add_argument("--sim-seconds", type=float, required=True, metavar="S", help="simulated duration (s)")
     parser.add_argument("--seed", type=int, default=0, metavar="K", help="seed of missions, starts and network")
+    parser.add_argument("--voters", type=int, default=None, metavar="K",
+                        help="voter committee of K couriers spread over the roster (default: every courier votes)")
     parser.add_argument("--record", metavar="FILE.jsonl", help="write the run's recording (JSON Lines)")
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the summary as JSON")
     parser.add_argument("--audit", choices=("auto", "records", "fast"), default="auto",
@@ -41,10 +44,12 @@ def resolve_layout(name: str) -> Path:
 def run(args: argparse.Namespace) -> int:
     if args.couriers < 1 or not args.sim_seconds > 0:
         raise InputError("simulate-fleet: --couriers must be ≥ 1 and --sim-seconds > 0")
+    if args.voters is not None and args.voters < 1:
+        raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {args.voters}")
     layout = load_layout(resolve_layout(args.layout))
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
-                         progress=progress)
+                         voters=args.voters, progress=progress)
     handle = None
     sink = None
     if args.record:
@@ -62,5 +67,6 @@ def run(args: argparse.Namespace) -> int:
         Path(args.json).write_text(text + "\n", encoding="utf-8")
     keys = ("missions_completed", "collisions", "area_violations", "reservation_overlaps", "deadlocks_detected",
             "deadlocks_resolved", "longest_wait_s", "throughput_per_min", "wall_seconds")
-    print(" ".join(f"{k}={summary[k]}" for k in keys), f"cache_hit_rate={summary['cache']['hit_rate']}")
+    print(" ".join(f"{k}={summary[k]}" for k in keys), f"voters={len(summary['voters'])}",
+          f"cache_hit_rate={summary['cache']['hit_rate']}")
     return 0

@@ -1,7 +1,7 @@
 """50 couriers in virtual time on a generated checkerboard grid (the 4 × 4 grid seats at most 8: a held area blocks
-its ≤ 4 neighbours). The one-hour run of issue 6 is marked ``slow`` (run with ``MINIFAB_SLOW=1``): with every
-courier a voter, the protocol costs O(N) messages per acquisition, each voter's scheduling O(waiting × grants)
-conflict tests, ≈ 3–15 s of wall time per simulated second at N = 50 (docs/fleet-sim.md, "Limits")."""
+its ≤ 4 neighbours), with every courier a voter and with a committee of 5 voters (docs/fleet-sim.md, "Voter
+committee"). The one-hour run of issue 6 is still marked ``slow`` (run with ``MINIFAB_SLOW=1``); see its docstring
+and docs/fleet-sim.md, "Limits"."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from minifab.agents.fleet_sim import FleetConfig, FleetSim
 from minifab.agents.layout import load_layout
 from minifab.agents.layout_gen import grid_toml
 
-slow = pytest.mark.skipif(not os.environ.get("MINIFAB_SLOW"), reason="one simulated hour of 50 couriers takes hours "
-                          "of wall time with the all-voter protocol; set MINIFAB_SLOW=1")
+slow = pytest.mark.skipif(not os.environ.get("MINIFAB_SLOW"), reason="one simulated hour of 50 couriers takes "
+                          "≈ 16 min of CPU even with a committee of 5 voters; set MINIFAB_SLOW=1")
 
 
 @pytest.fixture(scope="module")
@@ -31,20 +31,33 @@ def check(summary, seconds):
     assert summary["checks"]["node_reservation_overlaps"] == 0
     assert summary["longest_wait_s"] < summary["wait_bound_s"]
     assert summary["brain"]["handovers"] > summary["couriers"]  # the fleet moves
-    print(f"50 couriers, {seconds:g} simulated s: {summary['missions_completed']} missions "
-          f"({summary['throughput_per_min']} /min), longest wait {summary['longest_wait_s']} s, "
+    print(f"50 couriers, {len(summary['voters'])} voters, {seconds:g} simulated s: {summary['missions_completed']} "
+          f"missions ({summary['throughput_per_min']} /min), longest wait {summary['longest_wait_s']} s, "
+          f"deadlocks {summary['deadlocks_detected']} ({summary['deadlocks_resolved']} resolved), "
           f"wall {summary['wall_seconds']} s")
 
 
 def test_fifty_couriers_safe_and_moving(big_grid):
     seconds = 8.0
     summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast")).run()
+    assert len(summary["voters"]) == 50
+    check(summary, seconds)
+
+
+def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid):
+    seconds = 30.0
+    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
+                                             voters=5)).run()
+    assert summary["voters"] == ["C1", "C11", "C21", "C31", "C41"]
     check(summary, seconds)
 
 
 @slow
 def test_fifty_couriers_one_hour(big_grid):
+    """Issue 6: 50 couriers, one simulated hour, committee of 5 voters. Not yet met; measured on this 2-core machine
+    (seed 0, before the brain's deadlock-handling rework): see docs/fleet-sim.md, "Limits"."""
     seconds = 3600.0
-    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast")).run()
+    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
+                                             voters=5)).run()
     check(summary, seconds)
-    assert summary["missions_completed"] >= 50
+    assert summary["missions_completed"] >= 5 * summary["couriers"]  # ≥ 5 missions per courier and hour
