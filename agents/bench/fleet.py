@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 from minifab.agents.errors import InputError
 from minifab.agents.fleet_sim import FleetConfig, FleetSim
 from minifab.agents.layout import bundled_layout, load_layout
+from minifab.agents.layout_gen import grid_toml
 from minifab.agents.missions import RandomMissions, start_places
 
 SIZES = (1, 2, 4, 8, 16)
@@ -29,6 +31,12 @@ REALTIME_BENCH: Callable[[Path], dict] | None = None
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("fleet", help="fleet throughput vs the no-contention bound (virtual time)")
     parser.add_argument("--layout", default=None, metavar="FILE", help="layout file (default: the grid)")
+    parser.add_argument(
+        "--grid",
+        default=None,
+        metavar="ROWSxCOLS",
+        help="instead of --layout, a generated checkerboard grid of this size (e.g. 8x8, which seats 16 couriers)",
+    )
     parser.add_argument("--sim-seconds", type=float, default=300.0, metavar="S")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…")
@@ -71,8 +79,26 @@ class _Renamed:
         return self.missions.next(self.name, here)
 
 
+def _grid_layout(spec: str, folder: Path):
+    """A generated checkerboard grid (`layout_gen.grid_toml`) written to ``folder`` and loaded."""
+    rows, sep, cols = spec.lower().partition("x")
+    if not sep or not rows.isdigit() or not cols.isdigit() or int(rows) * int(cols) < 2:
+        raise InputError(f"bench fleet: --grid {spec!r}: expected ROWSxCOLS with at least two cells, e.g. 8x8")
+    path = folder / f"grid-{int(rows)}x{int(cols)}.toml"
+    path.write_text(grid_toml(int(rows), int(cols)), encoding="utf-8")
+    return load_layout(path)
+
+
 def run(args: argparse.Namespace) -> int:
-    layout = load_layout(args.layout or bundled_layout("grid"))
+    if args.grid and args.layout:
+        raise InputError("bench fleet: give --layout or --grid, not both")
+    if args.grid:
+        with tempfile.TemporaryDirectory() as folder:
+            return _run(args, _grid_layout(args.grid, Path(folder)))
+    return _run(args, load_layout(args.layout or bundled_layout("grid")))
+
+
+def _run(args: argparse.Namespace, layout) -> int:
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     except ValueError:
