@@ -1186,6 +1186,11 @@ class ReservationNode:
             self._batch.put_grant(ballot.rid, ballot.record())
             self.counters["votes_granted"] += 1
             self._send(ballot.requester, self._grant_message(ballot))
+        self._inquire(wanted, now)
+
+    def _inquire(self, wanted: set[str], now: float) -> None:
+        """Ask the holders of the grants ``wanted`` (younger, not held, in an older request's way) to yield, with
+        backoff; stop asking for every other grant."""
         for grant in self._grants.values():
             if grant.rid not in wanted:
                 grant.inquire_at = None

@@ -20,7 +20,7 @@ from minifab.agents.errors import InputError
 from minifab.agents.fleet_sim import FleetConfig, FleetSim, committee, voter_occupancy
 from minifab.agents.layout import bundled_layout, load_layout
 from minifab.protocol.conflicts import ConflictIndex, ConflictRelation
-from minifab.protocol.messages import MAX_PATH, Blocker, Inquire
+from minifab.protocol.messages import MAX_PATH, Blocker
 from minifab.protocol.node import ReservationNode
 from minifab.protocol.simnet import run_seed, scenario_for
 from minifab.protocol.store import MemoryStore
@@ -192,18 +192,7 @@ def reference_schedule(self, now):
         in_way = _scan(self, ballot, self._grants.values())
         if in_way and all(g.priority > ballot.priority and not g.held for g in in_way):
             wanted.update(g.rid for g in in_way)
-    for grant in self._grants.values():
-        if grant.rid not in wanted:
-            grant.inquire_at = None
-            continue
-        if grant.inquire_at is None:
-            grant.inquire_at = now
-            grant.inquire_backoff = self._rto()
-        if grant.inquire_at <= now:
-            self.counters["inquiries"] += 1
-            self._send(grant.requester, Inquire(self.node_id, self._clock, grant.rid, grant.grant or 0))
-            grant.inquire_at = now + grant.inquire_backoff
-            grant.inquire_backoff = min(2 * grant.inquire_backoff, self.config.max_backoff)
+    self._inquire(wanted, now)  # the shared tail: inquiries do not depend on how the queue is searched
 
 
 @pytest.mark.parametrize("first", range(0, 120, 20))

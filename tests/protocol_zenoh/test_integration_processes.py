@@ -74,15 +74,22 @@ def granted(event):
     return event["event"] == "granted"
 
 
+def kill_holder_of_a_and_ask_again(fleet):
+    """The first agent acquires A and is SIGKILLed; once the third saw it vanish, the second asks for A. Returns
+    ``(holder, waiter, voter, mark)``, ``mark`` being the waiter's mark before its request."""
+    fleet.wait_mesh(30)
+    holder, waiter, voter = fleet.agents
+    assert holder.request("acquire h A", "granted", 10)["areas"] == ["A"]
+    holder.kill()
+    voter.wait(lambda e: e["event"] == "peer" and e["peer"] == holder.node_id and not e["alive"], 10)
+    mark = waiter.mark()
+    waiter.send("acquire w A")
+    return holder, waiter, voter, mark
+
+
 def test_sigkilled_holder_keeps_its_areas_until_it_restarts_and_releases(tmp_path):
     with Fleet(3, areas=["A", "B"], workdir=tmp_path) as fleet:
-        fleet.wait_mesh(30)
-        holder, waiter, voter = fleet.agents
-        assert holder.request("acquire h A", "granted", 10)["areas"] == ["A"]
-        holder.kill()
-        voter.wait(lambda e: e["event"] == "peer" and e["peer"] == holder.node_id and not e["alive"], 10)
-        mark = waiter.mark()
-        waiter.send("acquire w A")
+        holder, waiter, voter, mark = kill_holder_of_a_and_ask_again(fleet)
         # The waiter is queued behind the dead holder's grant (a voter reported it as the blocker) ...
         snap = waiter.poll_snapshot(
             lambda s: any(w["areas"] == ["A"] and holder.node_id in w["blocked_by"] for w in s["waiting"]), 10
@@ -108,13 +115,7 @@ def test_lazy_held_sigkilled_holder_recovers_its_area_from_the_voters(tmp_path):
     "pending" on disk; the restart recovers it from the voters (nobody else gets A in between) and the holder
     releases it afterwards."""
     with Fleet(3, areas=["A", "B"], workdir=tmp_path, extra=["--lazy-held"]) as fleet:
-        fleet.wait_mesh(30)
-        holder, waiter, voter = fleet.agents
-        assert holder.request("acquire h A", "granted", 10)["areas"] == ["A"]
-        holder.kill()
-        voter.wait(lambda e: e["event"] == "peer" and e["peer"] == holder.node_id and not e["alive"], 10)
-        mark = waiter.mark()
-        waiter.send("acquire w A")
+        holder, waiter, _voter, mark = kill_holder_of_a_and_ask_again(fleet)
         waiter.poll_snapshot(lambda s: any(w["areas"] == ["A"] for w in s["waiting"]), 10)
         restart_mark = holder.mark()
         holder.start()
