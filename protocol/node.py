@@ -122,6 +122,7 @@ class NodeConfig:
     adaptive_retransmit: bool = True
     seq_block: int = 4  # request ids reserved ahead on disk (extended with ordinary commits)
     lazy_held: bool = False
+    thrifty: bool = False  # a new request goes to a quorum of the committee first; the others get it on retransmission
 
 
 # ------------------------------------------------------------------------------------------------------ inner state
@@ -456,12 +457,21 @@ class ReservationNode:
             # one that makes the request held, before `Granted`); a crash before that is covered by the ghost release.
             self._batch.put_own(rid, own.record())
             self.counters["requests"] += 1
-            self._to_voters(self._request_message(own))
+            message = self._request_message(own)
+            targets = self._thrifty_targets(seq)
+            if targets is None:
+                self._to_voters(message)
+            else:
+                if self.is_voter:
+                    self._local.append(message)
+                for voter in targets:
+                    self._send(voter, message)
             timeout = self._rto()
             for peer in self.voter_peers:
                 own.backoff[peer] = timeout
-                own.due[peer] = now + timeout
-                own.sent_at[peer] = now
+                own.due[peer] = now + timeout  # for a voter not asked yet (thrifty): its first transmission
+                if targets is None or peer in targets:
+                    own.sent_at[peer] = now
 
         return rid, self._event(now, run)
 
@@ -708,6 +718,18 @@ class ReservationNode:
             self._local.append(message)
         for voter in self.voter_peers:
             self._send(voter, message)
+
+    def _thrifty_targets(self, seq: int) -> list[str] | None:
+        """With ``NodeConfig.thrifty``: the other voters a new request goes to first — just enough for a quorum
+        with this node's own vote, rotating with the request number so that the load spreads (``None``: all).
+        Fewer messages, and fewer commits contending for one disk; a slow or lost voter costs one retransmission
+        timeout, after which every voter that has not answered is asked."""
+        need = self.quorum - (1 if self.is_voter else 0)
+        peers = self.voter_peers
+        if not self.config.thrifty or need >= len(peers):
+            return None
+        start = seq % len(peers)
+        return [peers[(start + i) % len(peers)] for i in range(need)]
 
     def _rto(self) -> float:
         """The current retransmission timeout: adaptive (RTT-based) with ``retransmit_after`` as the floor."""

@@ -710,6 +710,11 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     "lazy_committee": ScenarioConfig(
         nodes=(4, 9), committee=(1, 5), node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0
     ),
+    # thrifty requests (a quorum first, the rest on retransmission), with and without a committee
+    "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True)),
+    "thrifty_committee": ScenarioConfig(
+        nodes=(4, 9), committee=(3, 5), node=NodeConfig(thrifty=True, lazy_held=True), removal_probability=0.0
+    ),
 }
 """Named scenario families; ``mixed`` (see :func:`scenario_for`) rotates through them by seed."""
 

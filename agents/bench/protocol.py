@@ -311,11 +311,13 @@ def bench_one(
     durability: str = "full",
     gap_ms: float = 5.0,
     lazy_held: bool = False,
+    thrifty: bool = False,
 ) -> dict[str, Any]:
     areas = [f"U{i}" for i in range(size)] + ["X"]
     committee = committee_of(size, voters)
     t_start = time.monotonic()
     args = [*agent_args, "--durability", durability, *(["--lazy-held"] if lazy_held else [])]
+    args += ["--thrifty"] if thrifty else []
     if committee is not None:
         args += ["--voters", ",".join(committee)]
     with contextlib.ExitStack() as stack:
@@ -365,6 +367,7 @@ def bench_one(
         "durability": durability,
         "uncontended_gap_ms": gap_ms,
         "lazy_held": lazy_held,
+        "thrifty": thrifty,
         "message_bound": 2 * (size - 1) if committee is None else 2 * voter_count,
         "uncontended_ms": {"p50": percentile(latencies, 50), "p99": percentile(latencies, 99), "n": len(latencies)},
         "contended_ms": {"p50": percentile(c_lat, 50), "p99": percentile(c_lat, 99), "n": len(c_lat)},
@@ -497,6 +500,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=["off", "on", "both"],
         help="NodeConfig.lazy_held for every agent: a grant is reported one fsync earlier (default off)",
     )
+    parser.add_argument(
+        "--thrifty", action="store_true", help="NodeConfig.thrifty: a new request goes to a quorum of voters first"
+    )
     parser.add_argument("--json", type=Path, help="write the rows as JSON to this file")
     parser.set_defaults(func=run)
 
@@ -524,6 +530,7 @@ def run(args: argparse.Namespace) -> int:
             for voters in [None] + ([args.voters] if 0 < args.voters < size else []):
                 label = "all voters" if voters is None else f"committee of {voters}"
                 label += ", lazy held" if lazy else ""
+                label += ", thrifty" if args.thrifty else ""
                 print(f"bench protocol: {size} agents, {label}, durability {durability} ...", flush=True)
                 rows.append(
                     bench_one(
@@ -538,6 +545,7 @@ def run(args: argparse.Namespace) -> int:
                         durability=durability,
                         gap_ms=args.gap_ms,
                         lazy_held=lazy,
+                        thrifty=args.thrifty,
                     )
                 )
     print_table(rows)

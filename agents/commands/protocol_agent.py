@@ -72,6 +72,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="report a grant without waiting for the disk (NodeConfig.lazy_held; docs/protocol.md, \"Lazy held\")",
     )
     parser.add_argument(
+        "--thrifty",
+        action="store_true",
+        help="send a new request to a quorum of the voters first (NodeConfig.thrifty)",
+    )
+    parser.add_argument(
         "--retransmit-ms", type=float, help="first retransmission of an unanswered message (node default if unset)"
     )
     parser.add_argument("--acquire-timeout", type=float, default=60.0, help="seconds before a request is withdrawn")
@@ -135,14 +140,15 @@ def build_node(
     voters: tuple[str, ...] | None = None,
     durability: str = "full",
     lazy_held: bool = False,
+    thrifty: bool = False,
 ) -> Any:
     """The core's `ReservationNode` over a durable `SqliteStore`."""
     from minifab.protocol.node import NodeConfig, ReservationNode
     from minifab.protocol.store import SqliteStore
 
-    config = NodeConfig(voters=voters, lazy_held=lazy_held)
+    config = NodeConfig(voters=voters, lazy_held=lazy_held, thrifty=thrifty)
     if retransmit_ms is not None:
-        config = NodeConfig(retransmit_after=retransmit_ms / 1000, voters=voters, lazy_held=lazy_held)
+        config = NodeConfig(retransmit_after=retransmit_ms / 1000, voters=voters, lazy_held=lazy_held, thrifty=thrifty)
 
     try:
         db.parent.mkdir(parents=True, exist_ok=True)
@@ -362,7 +368,9 @@ async def serve(args: argparse.Namespace) -> int:
         multicast_scouting=args.multicast,
     )
     voters = parse_voters(args.voters, roster)
-    node = build_node(node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability, args.lazy_held)
+    node = build_node(
+        node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability, args.lazy_held, args.thrifty
+    )
     transport = CountingTransport(args.factory, node_id, roster, settings)
     runner = NodeRunner(node, transport)
     agent = Agent(runner, roster, args.acquire_timeout)

@@ -264,6 +264,26 @@ def test_recovery_of_a_lazy_pending_request_free_area_ends_granted(manual) -> No
     assert Granted(rid, frozenset({"C"})) in cluster.events["x"] and cluster.nodes["x"].held == {"C"}
 
 
+def test_thrifty_request_asks_a_quorum_first_and_the_rest_on_retransmission(manual) -> None:
+    five = ["a", "b", "c", "d", "e"]
+    cluster = manual(five, RELATION, NodeConfig(thrifty=True))
+    rid = cluster.request("a", {"A"})
+    assert sorted(w.to for w in cluster.wire) == ["b", "c"]  # a's own vote + 2 others = a quorum of 3
+    cluster.deliver_all()
+    assert granted(cluster, "a") == [Granted(rid, frozenset({"A"}))]
+    assert cluster.nodes["a"].counters["sent_req"] == 2
+    second = cluster.request("a", {"C"})
+    targets = sorted(w.to for w in cluster.wire)
+    assert len(targets) == 2 and targets != ["b", "c"]  # the choice rotates with the request number
+    cluster.drop(lambda w: w.to == targets[0])  # one of them is lost: the others are asked after the timeout
+    cluster.deliver_all()
+    assert [g.request_id for g in granted(cluster, "a")] == [rid]
+    cluster.tick_all(0.06)
+    assert sorted(w.to for w in cluster.wire) == sorted(set(five) - {"a", targets[1]})
+    cluster.deliver_all()
+    assert [g.request_id for g in granted(cluster, "a")] == [rid, second]
+
+
 def test_lost_messages_are_retransmitted(manual) -> None:
     cluster = manual(XYZ, RELATION)
     rid = cluster.request("x", {"A"})

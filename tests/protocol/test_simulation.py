@@ -39,6 +39,8 @@ FAMILY_SEEDS = [
     ("committee_contended", 30),
     ("lazy", 100),
     ("lazy_committee", 60),
+    ("thrifty", 60),
+    ("thrifty_committee", 60),
 ]
 
 
