@@ -405,13 +405,7 @@ class ReservationNode:
                 elif own.state == "pending":
                     own.recovering = True
                     self.counters["recovering"] += 1
-                    own.probe_at = now + self.config.deadlock_after
-                    own.probe_interval = self.config.deadlock_after
-                    self._to_voters(self._request_message(own))
-                    timeout = self._rto()
-                    for peer in self.voter_peers:
-                        own.backoff[peer] = timeout
-                        own.due[peer] = now + timeout
+                    self._ask_voters(own, now, sample=False)
                 elif own.state == "done" or own.keep != own.areas:
                     self._begin_release(own, own.keep, now)
             # Requests possibly sent but not yet on disk when the node stopped (their record is written lazily):
@@ -450,28 +444,12 @@ class ReservationNode:
             self._clock += 1
             own = _Own(rid, seq, self._clock, wanted, "pending", wanted, now, durable=False,
                        lazy=self.config.lazy_held)
-            own.probe_at = now + self.config.deadlock_after
-            own.probe_interval = self.config.deadlock_after
             self._own[rid] = own
             # No message depends on this record: the event's batch is deferred to the next commit (at the latest the
             # one that makes the request held, before `Granted`); a crash before that is covered by the ghost release.
             self._batch.put_own(rid, own.record())
             self.counters["requests"] += 1
-            message = self._request_message(own)
-            targets = self._thrifty_targets(seq)
-            if targets is None:
-                self._to_voters(message)
-            else:
-                if self.is_voter:
-                    self._local.append(message)
-                for voter in targets:
-                    self._send(voter, message)
-            timeout = self._rto()
-            for peer in self.voter_peers:
-                own.backoff[peer] = timeout
-                own.due[peer] = now + timeout  # for a voter not asked yet (thrifty): its first transmission
-                if targets is None or peer in targets:
-                    own.sent_at[peer] = now
+            self._ask_voters(own, now, self._thrifty_targets(seq))
 
         return rid, self._event(now, run)
 
@@ -718,6 +696,27 @@ class ReservationNode:
             self._local.append(message)
         for voter in self.voter_peers:
             self._send(voter, message)
+
+    def _ask_voters(self, own: _Own, now: float, targets: list[str] | None = None, sample: bool = True) -> None:
+        """Send ``own``'s request to the voters (``targets``: only these other voters for now, see
+        `_thrifty_targets`), arm its retransmission timers — for a voter not asked yet, its first transmission —
+        and its deadlock probes; ``sample``: time the first answers (RTT)."""
+        own.probe_at = now + self.config.deadlock_after
+        own.probe_interval = self.config.deadlock_after
+        message = self._request_message(own)
+        if targets is None:
+            self._to_voters(message)
+        else:
+            if self.is_voter:
+                self._local.append(message)
+            for voter in targets:
+                self._send(voter, message)
+        timeout = self._rto()
+        for peer in self.voter_peers:
+            own.backoff[peer] = timeout
+            own.due[peer] = now + timeout
+            if sample and (targets is None or peer in targets):
+                own.sent_at[peer] = now
 
     def _thrifty_targets(self, seq: int) -> list[str] | None:
         """With ``NodeConfig.thrifty``: the other voters a new request goes to first — just enough for a quorum
