@@ -8,6 +8,7 @@ an adjacency index so large layouts stay cheap, and caches answers (positions at
 
 from __future__ import annotations
 
+import heapq
 import itertools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -67,6 +68,7 @@ class RoutePlanner:
             self.stations_in[s.area].append(s)
         self._cache: dict[tuple, tuple[Route, ...]] = {}
         self._base: nx.DiGraph | None = None
+        self._succ: list[list[tuple[float, int]]] | None = None
 
     # --- graph ------------------------------------------------------------------------------------------------
     def _base_graph(self) -> nx.DiGraph:
@@ -99,7 +101,87 @@ class RoutePlanner:
             self._cache[key] = found
         return found
 
+    def _index(self) -> None:
+        """The base graph as plain adjacency lists over transition numbers (no networkx on the hot path), and the
+        fastest cruise speed of the layout per axis (for the A* bound)."""
+        graph = self._base_graph()
+        self._transitions = list(self.layout.transitions)
+        number = {("t", t.source, t.target): i for i, t in enumerate(self._transitions)}
+        self._succ = [[(d["weight"], number[m]) for m, d in graph.adj[("t", t.source, t.target)].items()]
+                      for t in self._transitions]
+        self._out_numbers = {a: [number[("t", t.source, t.target)] for t in ts] for a, ts in self.outgoing.items()}
+        speeds = [cruise_speed(self.layout, c) for c in
+                  [t.certificate for t in self._transitions] + [s.certificate for s in self.layout.stations]]
+        self._vmax = (max(s[0] for s in speeds), max(s[1] for s in speeds))
+
     def _search(self, area, pose, target_id, blocked, k) -> tuple[Route, ...]:
+        if k == 1:
+            found = self._fastest(area, pose, target_id, blocked)
+            if found is not None:
+                return found
+        return self._simple_paths(area, pose, target_id, blocked, k)
+
+    def _fastest(self, area, pose, target_id, blocked) -> tuple[Route, ...] | None:
+        """A* over the transition graph (same costs as `_simple_paths`; the bound `leg_time` at the layout's top
+        speed is consistent): the fastest route, () if there is none, or None when the fastest path enters an area
+        twice (then `_simple_paths` looks further)."""
+        if self._succ is None:
+            self._index()
+        layout = self.layout
+        target = layout.station(target_id)
+        goal_pose, goal_area = target.pose, target.area
+        transitions, succ, vmax = self._transitions, self._succ, self._vmax
+        speed_end = cruise_speed(layout, target.certificate)
+        end = -1  # the number of the END node; START is -2
+
+        def bound(i: int) -> float:
+            return leg_time(transitions[i].goal, goal_pose, vmax)
+
+        def allowed(i: int) -> bool:
+            t = transitions[i]
+            return t.source not in blocked and t.target not in blocked
+
+        cost_of: dict[int, float] = {}
+        parent: dict[int, int] = {}
+        heap: list[tuple[float, float, int, int]] = []
+        if area == goal_area:
+            heapq.heappush(heap, ((c := leg_time(pose, goal_pose, speed_end)), c, end, -2))
+        for i in self._out_numbers[area]:
+            if allowed(i):
+                t = transitions[i]
+                c = SWITCH_PENALTY + leg_time(pose, t.goal, cruise_speed(layout, t.certificate))
+                heapq.heappush(heap, (c + bound(i), c, i, -2))
+        while heap:
+            _, cost, node, via = heapq.heappop(heap)
+            if node in cost_of:
+                continue
+            cost_of[node] = cost
+            parent[node] = via
+            if node == end:
+                break
+            t = transitions[node]
+            if t.target == goal_area and end not in cost_of:
+                c = cost + leg_time(t.goal, goal_pose, speed_end)
+                heapq.heappush(heap, (c, c, end, node))
+            for weight, nxt in succ[node]:
+                if nxt not in cost_of and allowed(nxt):
+                    c = cost + weight
+                    heapq.heappush(heap, (c + bound(nxt), c, nxt, node))
+        if end not in cost_of:
+            return ()
+        path: list[Transition] = []
+        node = parent[end]
+        while node != -2:
+            path.append(transitions[node])
+            node = parent[node]
+        path.reverse()
+        areas = (area, *(t.target for t in path))
+        if len(set(areas)) != len(areas):
+            return None
+        here = Station(f"@{area}", pose, area, 0.0)
+        return (Route(here, target, areas, tuple(path), cost_of[end]),)
+
+    def _simple_paths(self, area, pose, target_id, blocked, k) -> tuple[Route, ...]:
         layout = self.layout
         here = Station(f"@{area}", pose, area, 0.0)
         target = layout.station(target_id)
