@@ -66,3 +66,17 @@ class Envelope:
 
 
 TABLE1_ENVELOPE = Envelope()
+
+
+def symmetric_half(faces: list[tuple[float, float, float]]) -> list[tuple[float, float, float]] | None:
+    """One face of each pair (q, −q) if the faces come in such pairs exactly, else None."""
+    remaining = list(faces)
+    half = []
+    while remaining:
+        q = remaining.pop(0)
+        minus = (-q[0], -q[1], -q[2])
+        if minus not in remaining:
+            return None
+        remaining.remove(minus)
+        half.append(q)
+    return half

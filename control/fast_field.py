@@ -102,6 +102,23 @@ class FastField:
         f = b / math.sqrt(math.sqrt(1.0 + z2 * z2))
         return -f if e >= 0.0 else f
 
+    def axis_pair(self, j: int, e: float) -> tuple[float, float]:
+        """(`axis_velocity`, `axis_slope`) at once, with the same arithmetic as each."""
+        m = e if e >= 0.0 else -e
+        e0 = self._e0[j]
+        if m <= e0:
+            b = self.gain[j] * m
+            db = self.gain[j]
+        else:
+            b = math.sqrt(2.0 * self.accel[j] * (m - 0.5 * e0))
+            db = self.accel[j] / b
+        z = b * self._inv_vc[j]
+        z2 = z * z
+        s = 1.0 + z2 * z2
+        root = math.sqrt(math.sqrt(s))
+        f = b / root
+        return (-f if e >= 0.0 else f), -db / (s * root)
+
     def axis_slope(self, j: int, e: float) -> float:
         m = e if e >= 0.0 else -e
         e0 = self._e0[j]

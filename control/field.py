@@ -57,6 +57,13 @@ class PaperField:
         m = abs(e) + a
         return -self.vstar[j] * 2.0 * a * a / (m * m * m)
 
+    def axis_pair(self, j: int, e: float) -> tuple[float, float]:
+        """(`axis_velocity`, `axis_slope`) at once, with the same arithmetic as each."""
+        a = self.alpha[j]
+        m = abs(e) + a
+        vs = self.vstar[j]
+        return -vs * e * (m + a) / (m * m), -vs * 2.0 * a * a / (m * m * m)
+
     # --- numpy versions ------------------------------------------------------------------------------------
     def velocity(self, x) -> np.ndarray:
         """v̂(x) of eq. (10); x may be (3,) or (n, 3)."""

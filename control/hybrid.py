@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 from minifab.control.certify import Certificate
+from minifab.control.envelope import symmetric_half
 from minifab.control.errors import StartError
 from minifab.control.stop import StopController, StopPlan
 
@@ -78,6 +79,11 @@ class HybridController:
         self.clearance_rate = c.clearance_rate
         self.V = p.velocity_norm
         self.faces = [tuple(map(float, q)) for q in p.envelope.q]
+        # A centrally symmetric envelope (Table 1's is): Υ(u) = max over one face of each pair ±q of |q·u|, exact
+        # in floating point (negating q negates every product and the sum).
+        self._half_faces = symmetric_half(self.faces)
+        self._pair = getattr(field, "axis_pair", None) or (lambda j, e, v=field.axis_velocity, s=field.axis_slope:
+                                                            (v(j, e), s(j, e)))
         self.normals = [tuple(map(float, n)) for n in c.domain.normals]
         self.offsets = [float(o) for o in c.domain.offsets]
         upsilon = self.upsilon
@@ -92,7 +98,10 @@ class HybridController:
     def upsilon(self, u) -> float:
         """Υ(u) of eq. (4)."""
         u0, u1, u2 = u
-        return max(a * u0 + b * u1 + c * u2 for a, b, c in self.faces)
+        half = self._half_faces
+        if half is not None:
+            return max([abs(a * u0 + b * u1 + c * u2) for a, b, c in half])
+        return max([a * u0 + b * u1 + c * u2 for a, b, c in self.faces])
 
     def velocity_norm(self, v) -> float:
         V = self.V
@@ -105,9 +114,11 @@ class HybridController:
     # --- field decomposition --------------------------------------------------------------------------------
     def _field(self, x):
         g = self.goal
-        vel, slope = self._vel, self._slope
-        e0, e1, e2 = x[0] - g[0], x[1] - g[1], x[2] - g[2]
-        return (vel(0, e0), vel(1, e1), vel(2, e2)), (slope(0, e0), slope(1, e1), slope(2, e2))
+        pair = self._pair
+        v0, s0 = pair(0, x[0] - g[0])
+        v1, s1 = pair(1, x[1] - g[1])
+        v2, s2 = pair(2, x[2] - g[2])
+        return (v0, v1, v2), (s0, s1, s2)
 
     @staticmethod
     def _decompose(vh, v):
@@ -244,12 +255,25 @@ class HybridController:
         f = (zc * dv[0] * v[0], zc * dv[1] * v[1], zc * dv[2] * v[2])
         k = self.k
         sigma = 1.0
-        for a, b, c in self.faces:
-            qd = a * d[0] + b * d[1] + c * d[2]
-            if qd < 0.0:  # this face's value grows with σ: q·f − σ k q·d ≤ 1
-                limit = (1.0 - (a * f[0] + b * f[1] + c * f[2])) / (-k * qd)
+        half = self._half_faces
+        if half is not None:  # faces ±q: the one with (±q)·d < 0 limits σ (the same numbers as the full loop)
+            for a, b, c in half:
+                qd = a * d[0] + b * d[1] + c * d[2]
+                if qd < 0.0:
+                    limit = (1.0 - (a * f[0] + b * f[1] + c * f[2])) / (-k * qd)
+                elif qd > 0.0:
+                    limit = (1.0 + (a * f[0] + b * f[1] + c * f[2])) / (k * qd)
+                else:
+                    continue
                 if limit < sigma:
                     sigma = limit
+        else:
+            for a, b, c in self.faces:
+                qd = a * d[0] + b * d[1] + c * d[2]
+                if qd < 0.0:  # this face's value grows with σ: q·f − σ k q·d ≤ 1
+                    limit = (1.0 - (a * f[0] + b * f[1] + c * f[2])) / (-k * qd)
+                    if limit < sigma:
+                        sigma = limit
         if sigma < 0.0:
             sigma = 0.0
         ks = k * sigma

@@ -25,6 +25,8 @@ import itertools
 import math
 from dataclasses import dataclass
 
+from minifab.control.envelope import symmetric_half
+
 #: Sign patterns of the three axes (the vertices of the command box of an axes plan).
 _MASKS = tuple(itertools.product((0.0, 1.0), repeat=3))
 
@@ -70,6 +72,7 @@ class StopController:
         self.xy_faces = list(range(polygon_faces))  # faces with no θ component
         self.theta_faces = list(range(polygon_faces, len(self.offsets)))
         self.faces = [tuple(map(float, q)) for q in faces]
+        self._half_faces = symmetric_half(self.faces)  # Υ as max |q·u| over one face of each pair ±q (exact)
         self.V = tuple(map(float, velocity_norm))
         self.gain = float(gain)
 
@@ -82,7 +85,10 @@ class StopController:
     # --- geometry -------------------------------------------------------------------------------------------
     def upsilon(self, u) -> float:
         u0, u1, u2 = u
-        return max(a * u0 + b * u1 + c * u2 for a, b, c in self.faces)
+        half = self._half_faces
+        if half is not None:
+            return max([abs(a * u0 + b * u1 + c * u2) for a, b, c in half])
+        return max([a * u0 + b * u1 + c * u2 for a, b, c in self.faces])
 
     def _margin(self, p) -> float:
         return min(a * p[0] + b * p[1] + c * p[2] - o for (a, b, c), o in zip(self.normals, self.offsets, strict=True))
