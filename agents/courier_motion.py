@@ -11,6 +11,8 @@ controller may take over (`HybridController.in_domain`, the test `CourierBrain.h
 
 from __future__ import annotations
 
+import dataclasses
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,7 +37,8 @@ class Trajectory:
     v: np.ndarray  # (n + 1, 3)
     modes: np.ndarray  # (n + 1,) int8 index into MODE_CODES of the step taken from state k (last: "s")
     margins: np.ndarray  # (n + 1,) min_i β_i(x[k]) in the leg's domain: ≥ 0 keeps the footprint in the area
-    flags: dict[int, np.ndarray] = field(default_factory=dict)  # id(next certificate) -> in_domain at each k
+    flags: dict = field(default_factory=dict)  # (next certificate's class, goal offset) -> in_domain at each k
+    base: Trajectory | None = None  # the cached motion this one is a translate of (None: itself)
 
     @property
     def steps(self) -> int:
@@ -74,51 +77,139 @@ def compute_trajectory(certificate: Certificate, x0, v0, dt: float) -> Trajector
     return Trajectory(certificate, xa, np.asarray(vs, dtype=float), np.asarray(modes, dtype=np.int8), margins)
 
 
-class TrajectoryCache:
-    """Trajectories keyed by (certificate, exact entry state); counts hits and misses."""
+#: States kept in the cache (least recently used legs go first): about 50 bytes each, so ≈ 300 MB.
+MAX_CACHED_STEPS = 6_000_000
+#: Rounding (m, m/s, rad) of goal-relative entry states and of certificate numbers in cache keys. Two keys that
+#: agree are taken as the same motion; `TrajectoryCache.stats` reports the largest entry-state difference this hid.
+KEY_DIGITS = 10
+#: Steps whose vectorised margin in the next domain is below −this are outside it (the exact test is not needed).
+SCREEN_TOLERANCE = 1e-9
 
-    def __init__(self, dt: float) -> None:
+
+_NO_MARGINS = np.empty(0)
+
+
+def _num(value: float) -> float:
+    """A certificate number rounded to 12 significant digits (classes of translates ignore float noise)."""
+    return float(f"{float(value):.12g}")
+
+
+def translation_class(certificate: Certificate) -> tuple:
+    """What the hybrid controller of ``certificate`` depends on, relative to its goal in the plane: equal classes
+    mean controllers that are translates of each other in (x, y) (same faces relative to the goal, same field, same
+    certified numbers), so their motions from goal-relative entry states are translates too (ẍ = u, eq. 1, and
+    every law of the controller is invariant under the translation). Numbers are rounded (`_num`, `KEY_DIGITS`)."""
+    c = certificate
+    gx, gy, gt = (float(g) for g in c.goal)
+    normals = c.domain.normals
+    offsets = c.domain.offsets
+    faces = tuple(sorted((_num(n[0]), _num(n[1]), _num(n[2]), round(float(o - n[0] * gx - n[1] * gy), KEY_DIGITS))
+                         for n, o in zip(normals, offsets, strict=True)))
+    fld = c.field
+    if dataclasses.is_dataclass(fld):
+        field_key = (type(fld).__name__, *((f.name, tuple(_num(v) for v in getattr(fld, f.name)))
+                                           for f in dataclasses.fields(fld) if f.name != "goal"))
+    else:  # pragma: no cover - every field family of minifab.control is a dataclass
+        field_key = ("object", id(fld))
+    p = c.params
+    params_key = (_num(p.k), _num(p.eps_s), tuple(_num(v) for v in p.velocity_norm),
+                  tuple(_num(v) for v in np.asarray(p.envelope.q, dtype=float).ravel()))
+    return (faces, len(c.domain.polygon), _num(gt), field_key, params_key, _num(c.eps_v), _num(c.eps_w),
+            _num(c.clearance_rate))
+
+
+class TrajectoryCache:
+    """Trajectories keyed by (certificate's `translation_class`, goal-relative entry state): a leg's motion is
+    computed once for all areas that are translates of each other (the cells of a grid, the lanes of a line) and
+    shifted to the asking certificate's goal; its margins are always those of the asking certificate's own domain.
+    Counts hits and misses."""
+
+    def __init__(self, dt: float, max_steps: int = MAX_CACHED_STEPS) -> None:
         self.dt = dt
-        self._legs: dict[tuple, Trajectory] = {}
+        self.max_steps = max_steps
+        self._legs: OrderedDict[tuple, Trajectory] = OrderedDict()  # (class, relative entry) -> motion relative to
+        # the goal (x, y), least recently used first
+        self._cached_steps = 0
+        self.evictions = 0
+        self._classes: dict[int, tuple] = {}  # id(certificate) -> its translation class
+        self._held: list[Certificate] = []  # keeps the certificates of `_classes` alive (ids stay unique)
         self._checkers: dict[int, HybridController] = {}
         self.hits = 0
         self.misses = 0
         self.flag_hits = 0
         self.flag_misses = 0
         self.steps_computed = 0
+        self.largest_entry_shift = 0.0  # max |exact entry − cached entry| over hits (m, m/s, rad)
+
+    def class_of(self, certificate: Certificate) -> tuple:
+        key = self._classes.get(id(certificate))
+        if key is None:
+            key = self._classes[id(certificate)] = translation_class(certificate)
+            self._held.append(certificate)
+        return key
 
     def get(self, certificate: Certificate, x0, v0) -> Trajectory:
-        key = (id(certificate), tuple(x0), tuple(v0))
-        found = self._legs.get(key)
-        if found is not None:
-            self.hits += 1
+        gx, gy = float(certificate.goal[0]), float(certificate.goal[1])
+        rel = (float(x0[0]) - gx, float(x0[1]) - gy, float(x0[2]))
+        key = (self.class_of(certificate), tuple(round(c, KEY_DIGITS) for c in rel),
+               tuple(round(float(c), KEY_DIGITS) for c in v0))
+        base = self._legs.get(key)
+        if base is None:
+            self.misses += 1
+            found = compute_trajectory(certificate, x0, v0, self.dt)
+            self.steps_computed += found.steps
+            relative = found.x.copy()
+            relative[:, 0] -= gx
+            relative[:, 1] -= gy
+            # (margins are not kept: every use computes them in its own certificate's domain)
+            found.base = self._legs[key] = Trajectory(certificate, relative, found.v, found.modes, _NO_MARGINS)
+            self._cached_steps += found.steps + 1
+            while self._cached_steps > self.max_steps and len(self._legs) > 1:
+                _, old = self._legs.popitem(last=False)
+                self._cached_steps -= old.steps + 1
+                self.evictions += 1
             return found
-        self.misses += 1
-        found = compute_trajectory(certificate, x0, v0, self.dt)
-        self.steps_computed += found.steps
-        self._legs[key] = found
-        return found
+        self._legs.move_to_end(key)
+        self.hits += 1
+        x = base.x.copy()
+        x[:, 0] += gx
+        x[:, 1] += gy
+        shift = max(abs(float(x[0, i]) - float(x0[i])) for i in range(3))
+        shift = max(shift, *(abs(float(base.v[0, i]) - float(v0[i])) for i in range(3)))
+        self.largest_entry_shift = max(self.largest_entry_shift, shift)
+        margins = np.min(certificate.domain.beta(x), axis=1)
+        return Trajectory(certificate, x, base.v, base.modes, margins, base=base)
 
     def checker(self, certificate: Certificate) -> HybridController:
         checker = self._checkers.get(id(certificate))
         if checker is None:
             checker = self._checkers[id(certificate)] = HybridController(certificate)
+            self._held.append(certificate)
         return checker
 
     def domain_flags(self, trajectory: Trajectory, nxt: Certificate) -> np.ndarray:
-        """in_domain of ``nxt``'s controller at every step of ``trajectory`` (the last step: at rest at the goal)."""
-        flags = trajectory.flags.get(id(nxt))
+        """in_domain of ``nxt``'s controller at every step of ``trajectory`` (the last step: at rest at the goal);
+        shared by every translate of the pair (same classes, same goal offset)."""
+        store = trajectory.base if trajectory.base is not None else trajectory
+        goal = trajectory.certificate.goal
+        offset = (round(float(nxt.goal[0]) - float(goal[0]), KEY_DIGITS),
+                  round(float(nxt.goal[1]) - float(goal[1]), KEY_DIGITS))
+        key = (self.class_of(nxt), offset)
+        flags = store.flags.get(key)
         if flags is not None:
             self.flag_hits += 1
             return flags
         self.flag_misses += 1
         checker = self.checker(nxt)
-        xs, vs = trajectory.x.tolist(), trajectory.v.tolist()
-        flags = np.fromiter((checker.in_domain(x, v) for x, v in zip(xs[:-1], vs[:-1], strict=True)), dtype=bool,
-                            count=len(xs) - 1)
-        rest = checker.in_domain(trajectory.certificate.goal, (0.0, 0.0, 0.0))
-        flags = np.append(flags, rest)
-        trajectory.flags[id(nxt)] = flags
+        # Every branch of `in_domain` needs the state in 𝒫 (min β ≥ 0, eqs. 5-7): screen the steps vectorised (with
+        # a tolerance against rounding), then decide the candidates exactly.
+        x, v = trajectory.x, trajectory.v
+        candidates = np.flatnonzero(np.min(nxt.domain.beta(x[:-1]), axis=1) >= -SCREEN_TOLERANCE)
+        flags = np.zeros(len(x), dtype=bool)
+        for k, xk, vk in zip(candidates.tolist(), x[candidates].tolist(), v[candidates].tolist(), strict=True):
+            flags[k] = checker.in_domain(xk, vk)
+        flags[-1] = checker.in_domain(trajectory.certificate.goal, (0.0, 0.0, 0.0))
+        store.flags[key] = flags
         return flags
 
     @property
@@ -130,4 +221,7 @@ class TrajectoryCache:
         return {"leg_hits": self.hits, "leg_misses": self.misses,
                 "hit_rate": round(self.hits / total, 4) if total else None,
                 "flag_hits": self.flag_hits, "flag_misses": self.flag_misses,
-                "steps_computed": self.steps_computed, "trajectories": len(self._legs)}
+                "steps_computed": self.steps_computed, "trajectories": len(self._legs),
+                "certificate_classes": len(set(self._classes.values())), "cached_steps": self._cached_steps,
+                "evictions": self.evictions,
+                "largest_entry_shift": self.largest_entry_shift}
