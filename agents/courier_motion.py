@@ -1,12 +1,14 @@
-"""Leg trajectories of the real hybrid controller, computed once per (leg, exact entry state) and cached.
+"""Leg trajectories of the real hybrid controller, computed once per (translation class, entry state) and cached.
 
 The fleet simulation (docs/fleet-sim.md) moves couriers along these: a `Trajectory` is the exact zero-order-hold
 motion (eq. 1, ẍ = u held over each control period) of one leg's `HybridController` from an entry state until the
-simulator's settling rule holds (`minifab.control.chain.settled`), at the agent's control period. Entry states repeat
-exactly (a courier at rest at a station or a transition goal is snapped to the goal; at-speed hand-overs with on-time
-grants happen at the same step of the same parent trajectory), so the cache turns most legs into a dictionary
-look-up. For hand-overs the simulation asks `domain_flags(next certificate)`: at which steps the next leg's
-controller may take over (`HybridController.in_domain`, the test `CourierBrain.handover_ready` makes).
+simulator's settling rule holds (`minifab.control.chain.settled`), at the agent's control period. Areas that are
+translates of each other share motions (`translation_class`; entry states relative to the goal, rounded to 1e-10, so
+a hit's first state can differ from the true entry by ≈ 5e-11). Entry states repeat exactly (a courier at rest at a
+station or a transition goal is snapped to the goal; at-speed hand-overs with on-time grants happen at the same step
+of the same parent trajectory), so the cache turns most legs into a dictionary look-up. For hand-overs the
+simulation asks `domain_flags(next certificate)`: at which steps the next leg's controller may take over
+(`HybridController.in_domain`, the test `CourierBrain.handover_ready` makes).
 """
 
 from __future__ import annotations
@@ -110,7 +112,7 @@ def translation_class(certificate: Certificate) -> tuple:
         field_key = (type(fld).__name__, *((f.name, tuple(_num(v) for v in getattr(fld, f.name)))
                                            for f in dataclasses.fields(fld) if f.name != "goal"))
     else:  # pragma: no cover - every field family of minifab.control is a dataclass
-        field_key = ("object", id(fld))
+        field_key = ("certificate", id(c))  # unknown field: a class of its own (the cache keeps c alive)
     p = c.params
     params_key = (_num(p.k), _num(p.eps_s), tuple(_num(v) for v in p.velocity_norm),
                   tuple(_num(v) for v in np.asarray(p.envelope.q, dtype=float).ravel()))
