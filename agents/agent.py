@@ -55,10 +55,12 @@ from minifab.agents.agent_state import PhysicalState, load_state, save_state, st
 from minifab.agents.courier import (
     BrainOutput,
     CourierBrain,
+    Occupancy,
     ReleaseAreas,
     RequestAreas,
     WithdrawRequest,
     occupancy_from_snapshot,
+    occupancy_from_view,
 )
 from minifab.agents.courier_routing import conflict_relation
 from minifab.agents.errors import InputError
@@ -76,6 +78,8 @@ log = logging.getLogger("minifab.agents.agent")
 
 #: Seconds between two periodic writes of the courier's physical state (it is also written before every release).
 PERSIST_PERIOD = 0.05
+#: Period (s) at which the loop thread publishes the node's voter view to the brain (its checks run every 0.15 s+).
+OCCUPANCY_PERIOD = 0.05
 #: Nice value of an agent process run with --realtime (its control thread is SCHED_FIFO).
 REALTIME_NICE = -10
 #: GIL switch interval of an agent process (s): the control thread gets the GIL back within this.
@@ -181,6 +185,8 @@ class Agent:
         self.telemetry_errors = 0
         self.plant_layout: PlantLayout | None = None  # the layout certified for the planar plant (--plant planar)
         self._tasks: set[asyncio.Task] = set()
+        self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`occupancy_publisher`)
+        self._occupancy_view: object = None
 
     # --- records ------------------------------------------------------------------------------------------
     def record(self, record: rec.Record) -> None:
@@ -387,6 +393,10 @@ class Agent:
             if settings.wait_go:
                 await self.go.wait()
         brain, plant, first, incarnation = self._start_brain(layout, persisted)
+        if self.node.is_voter:  # the brain reads what this voter knows of the others (as in the fleet simulation)
+            self._refresh_occupancy()
+            brain.occupancy_source = self._read_occupancy
+            self._spawn(self.occupancy_publisher())
         self.control = ControlLoop(brain, plant, self.clock.now, self.post, dt=settings.dt, first=first,
                                    counters=self.counters, inbox=self.inbox, incarnation=incarnation,
                                    realtime=settings.realtime)
@@ -398,6 +408,24 @@ class Agent:
         self._spawn(self.persister())
         if settings.stats_every > 0:
             self._spawn(self.stats_printer())
+
+    # --- occupancy view for the brain (published by the loop thread, read by the control thread) --------------
+    def _refresh_occupancy(self) -> None:
+        view = self.node.voter_view()
+        if view is not self._occupancy_view:
+            self._occupancy_view = view
+            self._occupancy = occupancy_from_view(view, self.id)  # one reference swap: atomic for the reader
+
+    def _read_occupancy(self) -> Occupancy:
+        """The brain's `occupancy_source` (control thread): the last published view, never the node itself."""
+        return self._occupancy
+
+    async def occupancy_publisher(self) -> None:
+        """Publish this voter's grants and queue (advice for the brain's liveness rules: planning around others,
+        make-way, hold-back, its own cycle checks) every `OCCUPANCY_PERIOD`; safety never depends on it."""
+        while True:
+            self._refresh_occupancy()
+            await asyncio.sleep(OCCUPANCY_PERIOD)
 
     async def place(self, area: str) -> None:
         """Acquire the start area (the courier stands in it) before the brain may plan any move."""

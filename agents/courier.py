@@ -160,6 +160,17 @@ def occupancy_from_snapshot(snapshot: Mapping, me: str) -> Occupancy:
     return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
 
 
+def occupancy_from_view(view, me: str) -> Occupancy:
+    """`occupancy_from_snapshot(node.snapshot(), me)` (the same mappings, in the same order) from the node's
+    `ReservationNode.voter_view()`, without building the whole snapshot."""
+    maps: list[dict[str, set[str]]] = [{}, {}]
+    for index, pairs in enumerate(view):
+        for courier, areas in pairs:
+            if courier != me:
+                maps[index].setdefault(courier, set()).update(areas)
+    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
+
+
 def _courier_number(courier_id: str) -> int:
     """0-based number of a courier from the digits its id ends with ("C1" → 0), else a crc32 of the id."""
     digits = len(courier_id) - len(courier_id.rstrip("0123456789"))

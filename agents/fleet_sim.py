@@ -39,6 +39,7 @@ from minifab.agents.courier import (
     ReleaseAreas,
     RequestAreas,
     WithdrawRequest,
+    occupancy_from_view,
 )
 from minifab.agents.courier_motion import MODE_CODES, Trajectory, TrajectoryCache
 from minifab.agents.courier_routing import RoutePlanner, conflict_relation
@@ -167,7 +168,7 @@ class FleetSim:
         def source() -> Occupancy:
             view = node.voter_view()
             if last[0] is not view:
-                last[0], last[1] = view, _occupancy(view, cid)
+                last[0], last[1] = view, occupancy_from_view(view, cid)
             return last[1]
 
         return source
@@ -544,16 +545,7 @@ class FleetSim:
 def voter_occupancy(node: ReservationNode, me: str) -> Occupancy:
     """`occupancy_from_snapshot(node.snapshot(), me)` (the same mappings, in the same order) from the node's
     `voter_view`, without building the whole snapshot."""
-    return _occupancy(node.voter_view(), me)
-
-
-def _occupancy(view, me: str) -> Occupancy:
-    maps: list[dict[str, set[str]]] = [{}, {}]
-    for index, pairs in enumerate(view):
-        for courier, areas in pairs:
-            if courier != me:
-                maps[index].setdefault(courier, set()).update(areas)
-    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
+    return occupancy_from_view(node.voter_view(), me)
 
 
 def committee(ids: list[str], size: int | None) -> tuple[str, ...] | None:
