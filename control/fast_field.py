@@ -120,18 +120,8 @@ class FastField:
         return (-f if e >= 0.0 else f), -db / (s * root)
 
     def axis_slope(self, j: int, e: float) -> float:
-        m = e if e >= 0.0 else -e
-        e0 = self._e0[j]
-        if m <= e0:
-            b = self.gain[j] * m
-            db = self.gain[j]
-        else:
-            b = math.sqrt(2.0 * self.accel[j] * (m - 0.5 * e0))
-            db = self.accel[j] / b
-        z = b * self._inv_vc[j]
-        z2 = z * z
-        s = 1.0 + z2 * z2  # g⁵ = s^(-5/4)
-        return -db / (s * math.sqrt(math.sqrt(s)))
+        """∂v̂_j/∂x_j = −db/(s · s^(1/4)) with s = 1 + z⁴ (g⁵ = s^(−5/4))."""
+        return self.axis_pair(j, e)[1]
 
     # --- numpy versions ------------------------------------------------------------------------------------
     def _profile(self, x):
