@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import logging
 import os
@@ -78,8 +79,6 @@ log = logging.getLogger("minifab.agents.agent")
 
 #: Seconds between two periodic writes of the courier's physical state (it is also written before every release).
 PERSIST_PERIOD = 0.05
-#: Period (s) at which the loop thread publishes the node's voter view to the brain (its checks run every 0.15 s+).
-OCCUPANCY_PERIOD = 0.05
 #: Nice value of an agent process run with --realtime (its control thread is SCHED_FIFO).
 REALTIME_NICE = -10
 #: GIL switch interval of an agent process (s): the control thread gets the GIL back within this.
@@ -354,7 +353,7 @@ class Agent:
         store = SqliteStore(settings.db)
         self.node = ReservationNode(self.id, settings.roster, conflicts, store)
         transport = ZenohTransport(settings.factory, self.id, settings.roster, settings.session)
-        self.runner = NodeRunner(self.node, transport, on_output=self.on_output)
+        self.runner = NodeRunner(self.node, transport, on_output=self.on_output, after_step=self._refresh_occupancy)
         header = rec.Header(layout=str(settings.layout), footprint=tuple(layout.courier.footprint),
                             couriers=(self.id,), factory=settings.factory, epoch=self.clock.epoch, source=self.id)
         self.writer = rec.RecordingWriter(settings.record, header)
@@ -396,11 +395,15 @@ class Agent:
         if self.node.is_voter:  # the brain reads what this voter knows of the others (as in the fleet simulation)
             self._refresh_occupancy()
             brain.occupancy_source = self._read_occupancy
-            self._spawn(self.occupancy_publisher())
         self.control = ControlLoop(brain, plant, self.clock.now, self.post, dt=settings.dt, first=first,
                                    counters=self.counters, inbox=self.inbox, incarnation=incarnation,
                                    realtime=settings.realtime)
         self.persist()
+        # Real time and the cyclic garbage collector: a full collection walks every object of the process (layouts,
+        # certificates, controllers: hundreds of thousands), stalling whichever thread triggered it for tens of ms.
+        # Freeze what start-up built (it lives as long as the process) so collections only walk newer objects.
+        gc.collect()
+        gc.freeze()
         self.control.start()
         emit("started", self.clock.now(), courier=self.id, area=brain.area, pose=list(plant.true_x),
              held=sorted(brain.held), incarnation=incarnation, restart=persisted is not None, plant=settings.plant,
@@ -411,7 +414,13 @@ class Agent:
 
     # --- occupancy view for the brain (published by the loop thread, read by the control thread) --------------
     def _refresh_occupancy(self) -> None:
-        view = self.node.voter_view()
+        """After every node step (`NodeRunner.after_step`): publish this voter's grants and queue if they changed
+        (advice for the brain's liveness rules: planning around others, make-way, hold-back, its own cycle checks;
+        safety never depends on it)."""
+        node = self.node
+        if node is None or not node.is_voter:
+            return
+        view = node.voter_view()
         if view is not self._occupancy_view:
             self._occupancy_view = view
             self._occupancy = occupancy_from_view(view, self.id)  # one reference swap: atomic for the reader
@@ -419,13 +428,6 @@ class Agent:
     def _read_occupancy(self) -> Occupancy:
         """The brain's `occupancy_source` (control thread): the last published view, never the node itself."""
         return self._occupancy
-
-    async def occupancy_publisher(self) -> None:
-        """Publish this voter's grants and queue (advice for the brain's liveness rules: planning around others,
-        make-way, hold-back, its own cycle checks) every `OCCUPANCY_PERIOD`; safety never depends on it."""
-        while True:
-            self._refresh_occupancy()
-            await asyncio.sleep(OCCUPANCY_PERIOD)
 
     async def place(self, area: str) -> None:
         """Acquire the start area (the courier stands in it) before the brain may plan any move."""

@@ -92,11 +92,15 @@ class NodeRunner:
         *,
         clock: Callable[[], float] = time.monotonic,
         on_output: Callable[[Any], None] | None = None,
+        after_step: Callable[[], None] | None = None,
     ) -> None:
+        """``on_output``: called with every output but `Send`; ``after_step``: called after every node call (a
+        message, a timer, a request...) once its outputs are applied, e.g. to publish a view of the node's state."""
         self.node = node
         self.transport = transport
         self.clock = clock
         self.on_output = on_output
+        self.after_step = after_step
         self.stats = RunnerStats()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
@@ -235,6 +239,11 @@ class NodeRunner:
             result = []
         outputs = list(result or [])
         self._apply(outputs)
+        if self.after_step is not None:
+            try:
+                self.after_step()
+            except Exception:
+                log.exception("after_step of node %s failed", self.node_id)
         return outputs
 
     def _apply(self, outputs: Iterable[Any]) -> None:
