@@ -131,3 +131,27 @@ class _Collect:
 
     def finish(self) -> None:
         self.finished = True
+
+
+async def test_after_step_runs_after_every_node_call_with_its_outputs_applied(fake_node):
+    hub = InMemoryHub()
+    seen: list[tuple[frozenset, int]] = []
+    runners = {}
+    for name in ROSTER:
+        runner = NodeRunner(fake_node(name, ROSTER), InMemoryTransport(hub, name, ROSTER))
+        runners[name] = runner
+    a = runners["a"]
+    a.after_step = lambda: seen.append((frozenset(a.node.held), a.stats.sent))
+    for runner in runners.values():
+        await runner.start()
+    try:
+        result = await a.acquire(["A1"], timeout=2.0)
+        assert type(result).__name__ == "Granted"
+        assert seen, "called after the node's calls"
+        assert seen[-1][0] == {"A1"}, "the last call (the grant) was applied before the hook ran"
+        assert any(sent > 0 for _, sent in seen), "sends of a call are out before its hook runs"
+        a.after_step = lambda: 1 / 0  # a failing hook is logged, never breaks the runner
+        a.release(["A1"])
+        assert a.node.held == set()
+    finally:
+        await stop_all(runners)
