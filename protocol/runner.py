@@ -239,11 +239,6 @@ class NodeRunner:
             result = []
         outputs = list(result or [])
         self._apply(outputs)
-        if self.after_step is not None:
-            try:
-                self.after_step()
-            except Exception:
-                log.exception("after_step of node %s failed", self.node_id)
         return outputs
 
     def _apply(self, outputs: Iterable[Any]) -> None:
@@ -268,6 +263,11 @@ class NodeRunner:
                 self.stats.deadlocks += 1
             self._publish(output)
         self._reschedule()
+        if self.after_step is not None:  # every node call's outputs pass here (steps, submit, force_release)
+            try:
+                self.after_step()
+            except Exception:
+                log.exception("after_step of node %s failed", self.node_id)
 
     def _publish(self, event: Any) -> None:
         if self.on_output is not None:

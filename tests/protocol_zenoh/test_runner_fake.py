@@ -150,8 +150,11 @@ async def test_after_step_runs_after_every_node_call_with_its_outputs_applied(fa
         assert seen, "called after the node's calls"
         assert seen[-1][0] == {"A1"}, "the last call (the grant) was applied before the hook ran"
         assert any(sent > 0 for _, sent in seen), "sends of a call are out before its hook runs"
+        before = len(seen)
+        a.submit(["A2"])  # a request, answered later: the hook runs at once (the node's state changed)
+        assert len(seen) == before + 1
         a.after_step = lambda: 1 / 0  # a failing hook is logged, never breaks the runner
         a.release(["A1"])
-        assert a.node.held == set()
+        assert "A1" not in a.node.held
     finally:
         await stop_all(runners)
