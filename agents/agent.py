@@ -184,7 +184,7 @@ class Agent:
         self.telemetry_errors = 0
         self.plant_layout: PlantLayout | None = None  # the layout certified for the planar plant (--plant planar)
         self._tasks: set[asyncio.Task] = set()
-        self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`occupancy_publisher`)
+        self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`_refresh_occupancy`)
         self._occupancy_view: object = None
 
     # --- records ------------------------------------------------------------------------------------------
