@@ -160,7 +160,7 @@ class RoutePlanner:
             if node == end:
                 break
             t = transitions[node]
-            if t.target == goal_area and end not in cost_of:
+            if t.target == goal_area:  # (END is not settled yet: settling it ends the search)
                 c = cost + leg_time(t.goal, goal_pose, speed_end)
                 heapq.heappush(heap, (c, c, end, node))
             for weight, nxt in succ[node]:

@@ -70,8 +70,6 @@ class HybridController:
         field = c.field
         self.field = field
         self.goal = c.goal
-        self._vel = field.axis_velocity
-        self._slope = field.axis_slope
         self.k = p.k
         self.eps_v = c.eps_v
         self.eps_w = c.eps_w
