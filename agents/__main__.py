@@ -1,3 +1,5 @@
+"""`python -m minifab.agents`: the `minifab` command line (as `python -m minifab`)."""
+
 import sys
 
 from minifab.agents.cli import main

@@ -15,9 +15,10 @@ from collections.abc import Sequence
 from minifab.agents import commands
 from minifab.agents.errors import InputError
 from minifab.control.errors import ControlError
+from minifab.layouts.errors import LayoutError
 from minifab.protocol.errors import ProtocolError
 
-USER_ERRORS = (InputError, ControlError, ProtocolError)
+USER_ERRORS = (InputError, LayoutError, ControlError, ProtocolError)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,17 +1,17 @@
-"""The hybrid controller of `minifab.control.hybrid`, vectorised over M couriers (numpy), and a batched simulator.
+"""The hybrid controller of `minifab.control.hybrid`, vectorised over M couriers (numpy).
+
+Its batched simulator is `minifab.control.batch_sim`.
 
 `BatchController.step(x, v)` applies, to every row of (M, 3) arrays, the same sequencing and formulas as
 `HybridController.step`: stop Φ_S (its plan fixed at activation, planned per courier by the scalar
 `StopController`; its command vectorised), join Φ_J (22)–(31), velocity Φ_V (11) with the exact σ, the final
 saturation guard, and the monotone mode sequence s → j → vw/v. Every branch is evaluated for all couriers and
 selected with masks. Couriers may share one certificate (fast path: plain matrix products) or each have its own
-(faces padded to a common count). `simulate_batch` integrates ẍ = u with an exact zero-order hold and keeps
-per-courier statistics (no per-step trace), for Monte Carlo certification.
+(faces padded to a common count).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -21,7 +21,10 @@ from minifab.control import hybrid as _hybrid
 from minifab.control.certify import Certificate
 from minifab.control.errors import StartError
 from minifab.control.hybrid import ZERO_FIELD
-from minifab.control.simulate import SETTLE_ANGLE, SETTLE_POSITION, SETTLE_SPEED
+
+__all__ = [
+    "JOIN", "MODE_NAMES", "NONE", "RANK", "STOP", "VW", "BatchController", "BatchOutput", "V",
+]
 
 #: Integer mode codes of the batch (NONE: not yet activated).
 NONE, STOP, JOIN, VW, V = -1, 0, 1, 2, 3
@@ -34,7 +37,29 @@ _PAD_OFFSET = -1e300
 
 @dataclass(frozen=True)
 class BatchOutput:
-    """One batched control step: (M, 3) commands, (M,) mode codes and scalings (as `hybrid.ControlOutput`)."""
+    """One batched control step: (M, 3) commands, (M,) mode codes and scalings (as `hybrid.ControlOutput`).
+
+    Parameters
+    ----------
+    u : ndarray, shape (M, 3)
+        The commands ((3, M) from `BatchController.step_t`).
+    mode : ndarray of int8, shape (M,)
+        The mode codes (`STOP`, `JOIN`, `VW`, `V`).
+    upsilon : ndarray, shape (M,)
+        Υ(u) of eq. (4).
+    sigma : ndarray, shape (M,)
+        σ of (11) (1 outside Φ_V).
+    sigma_a : ndarray, shape (M,)
+        σ_a = Σδ_i of (25) (Φ_J only, else 0).
+    sigma_b : ndarray, shape (M,)
+        σ_b of (27) (Φ_J only, else 0).
+    sigma_s : ndarray, shape (M,)
+        σ_s of (31) (Φ_J only, else 0).
+    zeta : ndarray, shape (M,)
+        ζ of (13).
+    saturated : ndarray of bool, shape (M,)
+        Whether the final saturation guard fired.
+    """
 
     u: np.ndarray
     mode: np.ndarray
@@ -53,6 +78,18 @@ class BatchController:
     Internally states are (3, M) (one row per axis) so that every sum over axes is elementwise and every max over
     faces is over the outer axis of a (faces, M) array; `step` takes and returns (M, 3) arrays, `step_t` the
     transposed layout.
+
+    Parameters
+    ----------
+    certificates : Certificate or sequence of Certificate
+        One certificate shared by all couriers (fast path), or one per courier.
+    count : int or None, optional
+        The number M of couriers, ≥ 1, for a shared certificate (ignored for a sequence).
+
+    Raises
+    ------
+    ValueError
+        If a shared certificate comes without count ≥ 1, or the sequence is empty.
     """
 
     def __init__(self, certificates: Certificate | Sequence[Certificate], count: int | None = None) -> None:
@@ -114,10 +151,12 @@ class BatchController:
 
     @property
     def goal(self) -> np.ndarray:
+        """The couriers' goals, (M, 3)."""
         return self.goal_t.T
 
     @property
     def V(self) -> np.ndarray:
+        """The diagonals of the couriers' velocity norms V of eq. (3), (M, 3)."""
         return self.Vt.T
 
     @staticmethod
@@ -131,6 +170,7 @@ class BatchController:
         return [(f, np.asarray(idx)) for f, idx in groups.values()]
 
     def reset(self) -> None:
+        """Forget every courier's mode: the next step activates afresh."""
         self.mode[:] = NONE
 
     # --- vectorised pieces (transposed layout: (3, M) in, (faces, M) out) ------------------------------------
@@ -140,19 +180,65 @@ class BatchController:
         return A[:, 0] * u[0] + A[:, 1] * u[1] + A[:, 2] * u[2]
 
     def faces_dot_t(self, u: np.ndarray) -> np.ndarray:
-        """q_iᵀu, (12, M)."""
+        """q_iᵀu, (12, M).
+
+        Parameters
+        ----------
+        u : ndarray, shape (3, M)
+            The couriers' accelerations, one row per axis.
+
+        Returns
+        -------
+        ndarray, shape (12, M)
+            q_iᵀu per face and courier.
+        """
         return self._dot(self.Q, u)
 
     def upsilon_t(self, u: np.ndarray) -> np.ndarray:
-        """Υ(u) of eq. (4), (M,)."""
+        """Υ(u) of eq. (4), (M,).
+
+        Parameters
+        ----------
+        u : ndarray, shape (3, M)
+            The couriers' accelerations, one row per axis.
+
+        Returns
+        -------
+        ndarray, shape (M,)
+            Υ(u) per courier.
+        """
         return np.max(self._dot(self.Q, u), axis=0)
 
     def betas_t(self, x: np.ndarray) -> np.ndarray:
-        """β_i(x) of eq. (7), (N, M)."""
+        """β_i(x) of eq. (7), (N, M).
+
+        Parameters
+        ----------
+        x : ndarray, shape (3, M)
+            The couriers' positions, one row per axis.
+
+        Returns
+        -------
+        ndarray, shape (N, M)
+            β_i(x) per face and courier (padded faces: huge).
+        """
         return self._dot(self.L, x) - self.c
 
     def field_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """v̂(x) and the diagonal of Dv̂(x), (3, M) each."""
+        """v̂(x) and the diagonal of Dv̂(x), (3, M) each.
+
+        Parameters
+        ----------
+        x : ndarray, shape (3, M)
+            The couriers' positions, one row per axis.
+
+        Returns
+        -------
+        velocity : ndarray, shape (3, M)
+            v̂(x) per courier.
+        slope : ndarray, shape (3, M)
+            ∂v̂_j/∂x_j per courier.
+        """
         if len(self.groups) == 1:
             f = self.groups[0][0]
             return f.velocity(x.T).T, f.slope(x.T).T
@@ -197,14 +283,50 @@ class BatchController:
 
     # --- (M, 3) conveniences ------------------------------------------------------------------------------------
     def upsilon(self, u) -> np.ndarray:
+        """Υ(u) of eq. (4) per courier.
+
+        Parameters
+        ----------
+        u : array_like, shape (M, 3)
+            The couriers' accelerations.
+
+        Returns
+        -------
+        ndarray, shape (M,)
+            Υ(u) per courier.
+        """
         return self.upsilon_t(np.asarray(u, dtype=float).T)
 
     def betas(self, x) -> np.ndarray:
-        """β_i(x), (M, N)."""
+        """β_i(x), (M, N).
+
+        Parameters
+        ----------
+        x : array_like, shape (M, 3)
+            The couriers' positions.
+
+        Returns
+        -------
+        ndarray, shape (M, N)
+            β_i(x) per courier and face.
+        """
         return self.betas_t(np.asarray(x, dtype=float).T).T
 
     def classify(self, x, v) -> np.ndarray:
-        """The highest domain holding each state: V, VW, JOIN, STOP or NONE (unsavable), as `HybridController`."""
+        """The highest domain holding each state: V, VW, JOIN, STOP or NONE (unsavable), as `HybridController`.
+
+        Parameters
+        ----------
+        x : array_like, shape (M, 3)
+            The couriers' positions.
+        v : array_like, shape (M, 3)
+            The couriers' velocities.
+
+        Returns
+        -------
+        ndarray of int8, shape (M,)
+            The mode code per courier.
+        """
         x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
         xt, vt = x.T, v.T
         betas = self.betas_t(xt)
@@ -227,13 +349,49 @@ class BatchController:
 
     # --- the hybrid law --------------------------------------------------------------------------------------
     def step(self, x, v) -> BatchOutput:
-        """One control step for every courier, (M, 3) states (the sequencing of `HybridController.step`)."""
+        """One control step for every courier, (M, 3) states (the sequencing of `HybridController.step`).
+
+        Parameters
+        ----------
+        x : array_like, shape (M, 3)
+            The couriers' positions.
+        v : array_like, shape (M, 3)
+            The couriers' velocities.
+
+        Returns
+        -------
+        BatchOutput
+            Commands (M, 3), modes and scalings.
+
+        Raises
+        ------
+        StartError
+            If a courier's first state is unsavable.
+        """
         out = self.step_t(np.asarray(x, dtype=float).T, np.asarray(v, dtype=float).T)
         return BatchOutput(out.u.T, out.mode, out.upsilon, out.sigma, out.sigma_a, out.sigma_b, out.sigma_s,
                            out.zeta, out.saturated)
 
     def step_t(self, x: np.ndarray, v: np.ndarray) -> BatchOutput:
-        """`step` on (3, M) states; the returned u is (3, M)."""
+        """`step` on (3, M) states; the returned u is (3, M).
+
+        Parameters
+        ----------
+        x : ndarray, shape (3, M)
+            The couriers' positions, one row per axis.
+        v : ndarray, shape (3, M)
+            The couriers' velocities, one row per axis.
+
+        Returns
+        -------
+        BatchOutput
+            Commands (3, M), modes and scalings.
+
+        Raises
+        ------
+        StartError
+            If a courier's first state is unsavable.
+        """
         mode = self.mode
         betas = self.betas_t(x)
         vh, dv = self.field_t(x)
@@ -371,155 +529,3 @@ class BatchController:
         return np.where(self.stop_kind == 0, -g * v, axes)
 
 
-# --- batched simulation ------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class BatchResult:
-    """Per-courier statistics of a batched run (violations are judged with `tolerance`)."""
-
-    settled_at: np.ndarray  # (M,) first settled time (as `Trace.settled_at`), NaN if never
-    max_upsilon: np.ndarray
-    max_velocity_norm: np.ndarray
-    min_margin: np.ndarray  # min over time and faces of β_i (the certificate's area)
-    backwards: np.ndarray  # number of backwards mode switches
-    saturations: np.ndarray
-    first_mode: np.ndarray
-    final_x: np.ndarray
-    final_v: np.ndarray
-    steps: int
-    dt: float
-    seconds: float  # wall time
-
-    def violations(self, tolerance: float = 1e-9) -> dict[str, int]:
-        """Couriers breaking (2), (3), (5) or monotone sequencing, by rule."""
-        return {
-            "upsilon (2)": int(np.sum(self.max_upsilon > 1.0 + tolerance)),
-            "velocity (3)": int(np.sum(self.max_velocity_norm > 1.0 + tolerance)),
-            "position (5)": int(np.sum(self.min_margin < -tolerance)),
-            "backwards switch": int(np.sum(self.backwards > 0)),
-        }
-
-    @property
-    def courier_steps_per_second(self) -> float:
-        return len(self.settled_at) * self.steps / self.seconds if self.seconds > 0 else math.inf
-
-
-def simulate_batch(controller: BatchController, x0, v0, duration: float, dt: float, *,
-                   until_settled: bool = True) -> BatchResult:
-    """Run all couriers under ẍ = u (exact ZOH) for `duration` (or until all have settled, if `until_settled`)."""
-    import time
-
-    M = controller.count
-    x = np.array(x0, dtype=float).reshape(-1, 3)
-    v = np.array(v0, dtype=float).reshape(-1, 3)
-    if x.shape != (M, 3) or v.shape != (M, 3):
-        raise ValueError(f"x0 and v0 must be ({M}, 3) arrays")
-    x, v = np.ascontiguousarray(x.T), np.ascontiguousarray(v.T)
-    steps = round(duration / dt)
-    goal = controller.goal_t
-    tol = np.array([SETTLE_POSITION, SETTLE_POSITION, SETTLE_ANGLE])[:, None]
-    speed2 = SETTLE_SPEED * SETTLE_SPEED
-    settled = np.full(M, np.nan)
-    unsettled = np.ones(M, dtype=bool)
-    max_ups = np.zeros(M)
-    max_vn = np.zeros(M)
-    min_margin = np.full(M, np.inf)
-    backwards = np.zeros(M, dtype=np.int64)
-    first_mode = None
-    rank = None
-    half = 0.5 * dt * dt
-    start = time.perf_counter()
-    done = 0
-
-    def check(t: float) -> None:
-        e = np.abs(x - goal) <= tol
-        ok = e[0] & e[1] & e[2] & ((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) <= speed2) & unsettled
-        if ok.any():
-            settled[ok] = t
-            unsettled[ok] = False
-
-    for i in range(steps):
-        out = controller.step_t(x, v)
-        if first_mode is None:
-            first_mode = out.mode.copy()
-            rank = RANK[out.mode]
-        else:
-            new_rank = RANK[out.mode]
-            backwards += new_rank < rank
-            rank = new_rank
-        np.maximum(max_ups, out.upsilon, out=max_ups)
-        np.maximum(max_vn, controller.last_vnorm2, out=max_vn)
-        np.minimum(min_margin, controller.last_margin, out=min_margin)
-        check(i * dt)
-        u = out.u
-        x += v * dt + half * u
-        v += dt * u
-        done = i + 1
-        if until_settled and not unsettled.any():
-            break
-    np.minimum(min_margin, np.min(controller.betas_t(x), axis=0), out=min_margin)
-    max_vn = np.sqrt(np.maximum(max_vn, controller._vnorm2(v)))
-    check(done * dt)
-    seconds = time.perf_counter() - start
-    return BatchResult(settled, max_ups, max_vn, min_margin, backwards, controller.saturations.copy(),
-                       first_mode if first_mode is not None else np.full(M, NONE), x.T.copy(), v.T.copy(), done,
-                       dt, seconds)
-
-
-def sample_savable_starts(controller: BatchController, count: int, rng: np.random.Generator,
-                          *, max_rounds: int = 200) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """`count` random starts in the hybrid controller's domain (x uniform in 𝒫, ẋ uniform in ‖ẋ‖_V < 1), using the
-    first courier's certificate; returns (x, v, mode code)."""
-    cert = controller.certificates[0]
-    poly = np.asarray(cert.domain.polygon)
-    lo = np.array([poly[:, 0].min(), poly[:, 1].min(), cert.domain.theta[0]])
-    hi = np.array([poly[:, 0].max(), poly[:, 1].max(), cert.domain.theta[1]])
-    Vs = np.sqrt(np.asarray(cert.params.velocity_norm))
-    xs, vs, codes = [], [], []
-    have = 0
-    for _ in range(max_rounds):
-        n = max(4 * (count - have), 64)
-        x = rng.uniform(lo, hi, (n, 3))
-        x = x[np.all(cert.domain.beta(x) >= 0.0, axis=1)]
-        g = rng.normal(size=(len(x), 3))
-        g /= np.linalg.norm(g, axis=1, keepdims=True)
-        v = g * rng.uniform(0.0, 1.0, (len(x), 1)) ** (1.0 / 3.0) / Vs
-        if not len(x):
-            continue
-        batch = BatchController(cert, len(x))
-        code = batch.classify(x, v)
-        keep = code != NONE
-        xs.append(x[keep])
-        vs.append(v[keep])
-        codes.append(code[keep])
-        have += int(keep.sum())
-        if have >= count:
-            break
-    x, v, c = np.concatenate(xs)[:count], np.concatenate(vs)[:count], np.concatenate(codes)[:count]
-    if len(x) < count:
-        raise StartError(f"found only {len(x)} savable starts of {count} requested")
-    return x, v, c
-
-
-def batch_throughput(certificate: Certificate, couriers: int = 1000, steps: int = 2000, repeat: int = 3,
-                     seed: int = 0, dt: float = 1e-4) -> dict:
-    """Courier-steps per second of `simulate_batch` (controller + ZOH + statistics) from random savable starts,
-    median over `repeat` runs of `steps` steps each; wall-clock and process-CPU rates."""
-    import statistics
-    import time
-
-    rng = np.random.default_rng(seed)
-    x, v, _ = sample_savable_starts(BatchController(certificate, 1), couriers, rng)
-    wall, cpu = [], []
-    for _ in range(repeat):
-        batch = BatchController(certificate, couriers)
-        t0 = time.process_time()
-        result = simulate_batch(batch, x, v, steps * dt, dt, until_settled=False)
-        cpu.append(couriers * result.steps / max(time.process_time() - t0, 1e-9))
-        wall.append(result.courier_steps_per_second)
-    return {
-        "couriers": couriers,
-        "steps": steps,
-        "courier_steps_per_second": statistics.median(wall),
-        "courier_steps_per_cpu_second": statistics.median(cpu),
-        "runs": wall,
-    }

@@ -26,8 +26,15 @@ import numpy as np
 
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError
+from minifab.control.fast_ladder import fast_rungs, linear_field, settle_estimate
 from minifab.control.field import design_field, make_field
+from minifab.control.inward import monotone_inward_infimum
 from minifab.control.params import DEFAULT_PARAMS, ControllerParams
+
+__all__ = [
+    "EDGE_SAMPLES", "FEEDFORWARD_SHARE", "RUNG_EDGE_SAMPLES", "RUNG_SLAB_HALVINGS", "SLAB_SAMPLES", "SPEED_MARGIN",
+    "Certificate", "Check", "certify",
+]
 
 #: sup_𝒫 ‖v̂‖_V after scaling V*: the field's top speed as a fraction of the velocity limit (3).
 SPEED_MARGIN = 0.95
@@ -37,11 +44,31 @@ FEEDFORWARD_SHARE = 0.5
 EDGE_SAMPLES = 4001
 #: Samples across the slab of (21).
 SLAB_SAMPLES = 9
+#: Samples per edge for the speed fit of the fast field's braking and linear rungs (the bound is sound for any).
+RUNG_EDGE_SAMPLES = 1025
+#: Slabs b₀, b₀/2, … tried for a fast-field rung before the next rung is tried (the linear rung: all 12).
+RUNG_SLAB_HALVINGS = 4
 
 
 @dataclass(frozen=True)
 class Check:
-    """One certified condition: its name, whether it holds, the worst value and where it was found."""
+    """One certified condition: its name, whether it holds, the worst value and where it was found.
+
+    Parameters
+    ----------
+    name : str
+        The condition, citing the paper, e.g. "(8) velocity norm aligned with faces".
+    passed : bool
+        Whether the condition holds.
+    value : float
+        The worst value found.
+    limit : float
+        The bound the value is compared with.
+    face : int or None, optional
+        The face where the worst value was found, if it belongs to one.
+    point : tuple of float or None, optional
+        The state (x, y, θ) where the worst value was found, if sampled.
+    """
 
     name: str
     passed: bool
@@ -60,6 +87,13 @@ class Check:
             object.__setattr__(self, "point", tuple(float(c) for c in self.point))
 
     def as_dict(self) -> dict:
+        """The check as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+            name, passed, value, limit, face and point (a list or None).
+        """
         return {
             "name": self.name,
             "passed": self.passed,
@@ -72,7 +106,42 @@ class Check:
 
 @dataclass(frozen=True)
 class Certificate:
-    """Everything the hybrid controller needs for one area and goal, with the checks that justify it."""
+    """Everything the hybrid controller needs for one area and goal, with the checks that justify it.
+
+    Parameters
+    ----------
+    domain : ConvexDomain
+        The certified area 𝒫.
+    goal : tuple of 3 float
+        The goal x* = (x, y, θ), strictly inside 𝒫.
+    params : ControllerParams
+        The controller parameters certified.
+    vstar : tuple of 3 float
+        V* after scaling, so that sup_𝒫 ‖v̂‖_V meets the speed margin (3).
+    vstar_scale : float
+        The scale s ≤ 1 applied to the field's V*.
+    eps_v : float
+        ε_v of 𝒩_v (12).
+    eps_w : float
+        ε_w of 𝒩_w (13).
+    slab : float
+        b of the slab (21) condition.
+    clearance_rate : float
+        λ_w, a lower bound on the decay rate of ‖w‖ under Φ_V.
+    feedforward_bound : float
+        U₁ = sup Υ(Dv̂ v̂) (footnote 1).
+    speed_bound : float
+        sup ‖v̂‖_V after scaling.
+    checks : tuple of Check
+        The conditions established, in order.
+    velocity_field : PaperField or FastField or None, optional
+        The certified field (None: rebuilt from params and the scaled V*).
+    design : str, optional
+        Which design of the family was certified: "eq. (9)" for the paper's field, the fast field's rung
+        (`minifab.control.fast_ladder`: "design", "braking L m", "isotropic braking L m", "linear").
+    requested_field : str, optional
+        The family the caller asked for ("auto" picks the fastest that certifies; "" means `params.field`).
+    """
 
     domain: ConvexDomain
     goal: tuple[float, float, float]
@@ -87,18 +156,30 @@ class Certificate:
     speed_bound: float  # sup ‖v̂‖_V after scaling
     checks: tuple[Check, ...]
     velocity_field: object = None  # the certified field (None: rebuilt from params and the scaled V*)
+    design: str = ""  # the design certified: "eq. (9)", or the fast field's rung
+    requested_field: str = ""  # the family asked for ("auto", or "" for params.field)
 
     @property
     def field(self):
+        """The certified velocity field v̂ (rebuilt from params and the scaled V* if not stored)."""
         if self.velocity_field is not None:
             return self.velocity_field
         return make_field(self.params.field, self.goal, self.params.alpha, self.vstar, self.params)
 
     @property
     def r_v(self) -> float:
+        """r_v = √(2 ε_v), the radius of 𝒩_v (12) in ‖ẋ − v̂‖."""
         return math.sqrt(2.0 * self.eps_v)
 
     def as_dict(self) -> dict:
+        """The certificate's numbers and checks as a JSON-ready dict (without the domain and goal).
+
+        Returns
+        -------
+        dict
+            vstar, vstar_scale, eps_v, eps_w, slab, clearance_rate, feedforward_bound, speed_bound, field (the
+            family certified), field_requested (as asked, e.g. "auto"), field_design (the rung), checks.
+        """
         return {
             "vstar": list(self.vstar),
             "vstar_scale": self.vstar_scale,
@@ -109,6 +190,8 @@ class Certificate:
             "feedforward_bound": self.feedforward_bound,
             "speed_bound": self.speed_bound,
             "field": self.params.field,
+            "field_requested": self.requested_field or self.params.field,
+            "field_design": self.design,
             "checks": [c.as_dict() for c in self.checks],
         }
 
@@ -116,7 +199,31 @@ class Certificate:
 def certify(
     domain: ConvexDomain, goal, params: ControllerParams = DEFAULT_PARAMS, *, speed_margin: float = SPEED_MARGIN
 ) -> Certificate:
-    """Certify `domain` and `goal` for the hybrid controller with `params`; raise CertificationError if impossible."""
+    """Certify `domain` and `goal` for the hybrid controller with `params`; raise CertificationError if impossible.
+
+    Parameters
+    ----------
+    domain : ConvexDomain
+        The area 𝒫.
+    goal : sequence of 3 float
+        The goal x* = (x, y, θ), strictly inside 𝒫.
+    params : ControllerParams, optional
+        The controller parameters (Table 1 defaults).
+    speed_margin : float, optional
+        ρ: the bound on sup_𝒫 ‖v̂‖_V that V* is scaled to meet (3).
+
+    Returns
+    -------
+    Certificate
+        The certified parameters and the checks that justify them (see the module doc).
+
+    Raises
+    ------
+    CertificationError
+        Naming the condition ((8), (3), footnote 1, (21), the 𝒩_v invariance, the goal), the face and the point.
+    """
+    if params.field == "auto":
+        return _certify_auto(domain, goal, params, speed_margin)
     goal = tuple(float(g) for g in goal)
     if len(goal) != 3 or not all(math.isfinite(g) for g in goal):
         raise CertificationError("goal", f"goal must be 3 finite numbers (x, y, θ), got {goal!r}")
@@ -148,14 +255,22 @@ def certify(
 
     field = design_field(params, goal, domain)
     speed, speed_point = _sup_speed(domain, field, V)
+    inward = None  # (slab, check) of (21), found with the fast field's rung
     if params.field == "paper":  # v̂ is linear in V*: one exact rescaling
         scale = min(1.0, speed_margin / speed)
         vstar = tuple(v * scale for v in params.vstar)
         field = make_field(params.field, goal, params.alpha, vstar)
         speed *= scale
+        design = "eq. (9)"
+    elif params.field == "fast":  # the first rung of the ladder on which (21) holds (control/fast_ladder.py)
+        scale, field, speed, speed_point, inward, design = _fast_ladder(
+            domain, goal, params, V, speed_margin, field, speed, speed_point
+        )
+        vstar = field.vstar
     else:  # nonlinear in the cruise speeds: bisect the largest scale whose sup meets the margin
         scale, field, speed, speed_point = _fit_speed(domain, field, V, speed_margin, speed, speed_point)
         vstar = field.vstar
+        design = getattr(field, "name", params.field)
     checks.append(Check("(3) field speed sup ‖v̂‖_V", speed <= speed_margin + 1e-12, speed, speed_margin, None,
                         speed_point))
 
@@ -181,7 +296,7 @@ def certify(
     vh_max = _sup_euclidean_speed(domain, field)
     speed_cap = (1.0 - speed_margin) / (2.0 * math.sqrt(V.max()))
 
-    slab, slab_check = _largest_inward_slab(domain, field, goal)
+    slab, slab_check = _largest_inward_slab(domain, field, goal) if inward is None else inward
     checks.append(slab_check)
     if slab is None:
         raise CertificationError(
@@ -211,7 +326,7 @@ def certify(
     return Certificate(
         domain=domain, goal=goal, params=params, vstar=vstar, vstar_scale=scale, eps_v=0.5 * r_v * r_v,
         eps_w=eps_w, slab=slab, clearance_rate=lam, feedforward_bound=u1, speed_bound=speed, checks=tuple(checks),
-        velocity_field=field,
+        velocity_field=field, design=design,
     )
 
 
@@ -231,12 +346,13 @@ def _theta_extremes(domain: ConvexDomain, goal) -> float:
     return lo if goal[2] - lo >= hi - goal[2] else hi
 
 
-def _sup_speed(domain: ConvexDomain, field, V: np.ndarray) -> tuple[float, tuple[float, ...]]:
+def _sup_speed(domain: ConvexDomain, field, V: np.ndarray,
+               samples: int = EDGE_SAMPLES) -> tuple[float, tuple[float, ...]]:
     """Upper bound of ‖v̂‖_V over 𝒫 (at the boundary, the farthest θ), with the sampled argmax."""
     theta = _theta_extremes(domain, field.goal)
     lipschitz = math.sqrt(V.max()) * float(field.max_abs_slope()[:2].max())
     best, best_point = 0.0, None
-    for _, pts, h in _edge_points(domain):
+    for _, pts, h in _edge_points(domain, samples):
         X = np.column_stack([pts, np.full(len(pts), theta)])
         v2 = V * field.velocity(X) ** 2
         s = np.sqrt(np.sum(v2, axis=1))
@@ -251,7 +367,8 @@ def _sup_speed(domain: ConvexDomain, field, V: np.ndarray) -> tuple[float, tuple
     return best, best_point
 
 
-def _fit_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float, speed: float, point):
+def _fit_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float, speed: float, point,
+               samples: int = EDGE_SAMPLES):
     """Largest scale s ≤ 1 of the field's V* with sup_𝒫 ‖v̂‖_V ≤ margin (the speed grows with s), by bisection."""
     if speed <= margin:
         return 1.0, field, speed, point
@@ -260,7 +377,7 @@ def _fit_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float, speed:
     for _ in range(40):
         mid = 0.5 * (lo + hi)
         trial = field.scaled(mid)
-        s, p = _sup_speed(domain, trial, V)
+        s, p = _sup_speed(domain, trial, V, samples)
         if s <= margin:
             lo, best = mid, (mid, trial, s, p)
         else:
@@ -353,3 +470,68 @@ def _largest_inward_slab(domain: ConvexDomain, field, goal) -> tuple[float | Non
         b *= 0.5
     value, face, point = _inward_infimum(domain, field, 0.0)
     return None, Check("(21) v̂ points inward on every face", value > 0.0, value, 0.0, face, point)
+
+
+# --- the fast field's ladder and field = "auto" -------------------------------------------------------------------
+def _fast_inward_slab(domain: ConvexDomain, field, goal, halvings: int = 12) -> tuple[float | None, Check]:
+    """`_largest_inward_slab` with the rigorous monotone bound (control/inward.py), trying b₀ and `halvings` − 1
+    halvings of it; the faces alone first, since a field that fails on a face fails on every slab."""
+    value, face, point = monotone_inward_infimum(domain, field, 0.0)
+    if value <= 0.0:
+        return None, Check("(21) v̂ points inward on every face", False, value, 0.0, face, point)
+    size = min(domain.inradius_xy(), (domain.theta[1] - domain.theta[0]) / 2)
+    b = 0.1 * min(size, domain.margin(goal))
+    for _ in range(halvings):
+        value, face, point = monotone_inward_infimum(domain, field, b)
+        if value > 0.0:
+            return b, Check("(21) v̂ points inward on every face and its slab", True, value, 0.0, face, point)
+        b *= 0.5
+    return None, Check("(21) v̂ points inward on every face and its slab", False, value, 0.0, face, point)
+
+
+def _fast_ladder(domain: ConvexDomain, goal, params: ControllerParams, V: np.ndarray, margin: float, designed,
+                 speed: float, point):
+    """The first rung of the fast field's ladder (control/fast_ladder.py) whose (21) holds on a slab, fitted to (3).
+
+    The designed field keeps its full-precision speed fit (its certificates are unchanged where it certified); the
+    braking rungs are fitted on `RUNG_EDGE_SAMPLES` per edge (an upper bound for any sampling); the linear rung meets
+    the margin by construction and always satisfies (21). A rung before the linear one is taken only if (21) holds
+    on a slab of at least b₀/2^(`RUNG_SLAB_HALVINGS` − 1): a field barely tangent to a face would leave the
+    clearance rule (∫‖w‖ ≤ b) only a sliver of ε_w and r_v, which sampling then overruns.
+    """
+    rungs = [("design", designed), *fast_rungs(designed, domain)]
+    for label, field in rungs:
+        if label == "design":
+            fitted = _fit_speed(domain, field, V, margin, speed, point)
+        else:
+            s, p = _sup_speed(domain, field, V, RUNG_EDGE_SAMPLES)
+            fitted = _fit_speed(domain, field, V, margin, s, p, RUNG_EDGE_SAMPLES)
+        slab, check = _fast_inward_slab(domain, fitted[1], goal, RUNG_SLAB_HALVINGS)
+        if slab is not None:
+            return (*fitted, (slab, check), label)
+    field = linear_field(goal, params, domain, margin)
+    s, p = _sup_speed(domain, field, V)
+    # (21) holds here for every convex 𝒫 and interior goal: l_iᵀv̂ = K(β_i(x*) − β_i(x)) ≥ 0.9 K β_i(x*) on the slab
+    return 1.0, field, s, p, _fast_inward_slab(domain, field, goal), "linear"
+
+
+def _certify_auto(domain: ConvexDomain, goal, params: ControllerParams, speed_margin: float) -> Certificate:
+    """`field = "auto"`: certify every family, keep the one with the smallest `settle_estimate` (the paper's field
+    only if strictly faster), and record that "auto" was asked for."""
+    import dataclasses
+
+    found, errors = [], []
+    for kind in ("fast", "paper"):
+        try:
+            cert = certify(domain, goal, dataclasses.replace(params, field=kind), speed_margin=speed_margin)
+        except CertificationError as error:
+            errors.append((kind, error))
+            continue
+        found.append((settle_estimate(cert.field, domain), len(found), cert))
+    if not found:
+        kind, first = errors[0]
+        raise CertificationError(
+            first.condition, "field = 'auto': no family certifies: "
+            + "; ".join(f"{k}: {e}" for k, e in errors), face=first.face, point=first.point,
+        )
+    return dataclasses.replace(min(found)[2], requested_field="auto")

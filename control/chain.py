@@ -19,9 +19,26 @@ from minifab.control.certify import Certificate
 from minifab.control.hybrid import ControlOutput, HybridController
 from minifab.control.simulate import SETTLE_ANGLE, SETTLE_POSITION, SETTLE_SPEED, Trace, simulate
 
+__all__ = ["ChainTrace", "ChainedController", "settled", "simulate_chain"]
+
 
 def settled(x, v, goal) -> bool:
-    """The simulator's settling rule: |e_x|, |e_y| ≤ 1e-5 m, |e_θ| ≤ 1e-4 rad, ‖ẋ‖ ≤ 1e-3."""
+    """The simulator's settling rule: |e_x|, |e_y| ≤ 1e-5 m, |e_θ| ≤ 1e-4 rad, ‖ẋ‖ ≤ 1e-3.
+
+    Parameters
+    ----------
+    x : sequence of 3 float
+        The position (x, y, θ).
+    v : sequence of 3 float
+        The velocity ẋ.
+    goal : sequence of 3 float
+        The goal x*.
+
+    Returns
+    -------
+    bool
+        Whether (x, ẋ) is settled at the goal.
+    """
     return (
         abs(x[0] - goal[0]) <= SETTLE_POSITION
         and abs(x[1] - goal[1]) <= SETTLE_POSITION
@@ -31,7 +48,22 @@ def settled(x, v, goal) -> bool:
 
 
 class ChainedController:
-    """Runs the legs' hybrid controllers in order, handing over when the next one's domain holds the state."""
+    """Runs the legs' hybrid controllers in order, handing over when the next one's domain holds the state.
+
+    Parameters
+    ----------
+    legs : sequence of Certificate
+        The legs' certificates, in order; leg i's goal lies in leg i + 1's area.
+    stop_at : iterable of int, optional
+        Indices of the legs that settle at their goal before handing over.
+    control_period : float or None, optional
+        The control period (s), passed to every `HybridController`.
+
+    Raises
+    ------
+    ValueError
+        If there are no legs.
+    """
 
     def __init__(
         self, legs: Sequence[Certificate], stop_at: Iterable[int] = (), control_period: float | None = None
@@ -47,17 +79,21 @@ class ChainedController:
 
     @property
     def goal(self) -> tuple[float, float, float]:
+        """The chain's goal: the last leg's."""
         return self.certificates[-1].goal
 
     @property
     def controller(self) -> HybridController:
+        """The active leg's controller."""
         return self.controllers[self.active]
 
     @property
     def at_last_leg(self) -> bool:
+        """Whether the last leg is active."""
         return self.active == len(self.controllers) - 1
 
     def reset(self) -> None:
+        """Back to the first leg with no steps taken; every leg's controller is reset."""
         self.active = 0
         self.steps = 0
         self.handovers = []
@@ -73,7 +109,20 @@ class ChainedController:
         return self.controllers[i + 1].in_domain(x, v)
 
     def step(self, x, v) -> ControlOutput:
-        """One control step: hand over to the next leg if its domain holds the state, then run the active leg."""
+        """One control step: hand over to the next leg if its domain holds the state, then run the active leg.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        ControlOutput
+            The active leg's step.
+        """
         if self._may_hand_over(x, v):
             self.active += 1
             self.controllers[self.active].reset()
@@ -82,7 +131,18 @@ class ChainedController:
         return self.controllers[self.active].step(x, v)
 
     def leg_of_step(self, count: int) -> np.ndarray:
-        """The active leg at each of the first `count` steps."""
+        """The active leg at each of the first `count` steps.
+
+        Parameters
+        ----------
+        count : int
+            The number of steps.
+
+        Returns
+        -------
+        ndarray of int, shape (count,)
+            The active leg's index at each step.
+        """
         legs = np.zeros(count, dtype=int)
         for step in self.handovers:
             legs[step:] += 1
@@ -91,7 +151,21 @@ class ChainedController:
 
 @dataclass(frozen=True)
 class ChainTrace:
-    """A chained run: the simulator's trace, the active leg at each step, hand-over times, and arrival."""
+    """A chained run: the simulator's trace, the active leg at each step, hand-over times, and arrival.
+
+    Parameters
+    ----------
+    trace : Trace
+        The simulator's trace.
+    legs : ndarray of int, shape (n,)
+        The active leg index at each step.
+    certificates : tuple of Certificate
+        The legs' certificates.
+    handovers : tuple of (float, int)
+        (t, leg) for each leg that took over, the first at t = 0.
+    arrived_at : float or None
+        The first time the last leg is active and settled at its goal, None if never.
+    """
 
     trace: Trace
     legs: np.ndarray  # (n,) active leg index at each step
@@ -100,7 +174,13 @@ class ChainTrace:
     arrived_at: float | None  # first time the last leg is active and settled at its goal
 
     def boundary_margins(self) -> np.ndarray:
-        """min_i β_i(x(t)) of the active leg's domain at every step (and the final state, for the last leg)."""
+        """min_i β_i(x(t)) of the active leg's domain at every step (and the final state, for the last leg).
+
+        Returns
+        -------
+        ndarray, shape (n + 1,)
+            The margin per state.
+        """
         xs = np.vstack([self.trace.x, self.trace.final_x])
         legs = np.append(self.legs, self.legs[-1] if len(self.legs) else len(self.certificates) - 1)
         margins = np.empty(len(xs))
@@ -121,7 +201,30 @@ def simulate_chain(
     stop_at: Iterable[int] = (),
     stop_on_arrival: bool = True,
 ) -> ChainTrace:
-    """Simulate the chain (exact ZOH, `minifab.control.simulate`) until arrival (or for `duration`)."""
+    """Simulate the chain (exact ZOH, `minifab.control.simulate`) until arrival (or for `duration`).
+
+    Parameters
+    ----------
+    legs : sequence of Certificate
+        The legs' certificates, in order.
+    x0 : sequence of 3 float
+        The start state.
+    v0 : sequence of 3 float
+        The start velocity.
+    duration : float
+        The longest simulated time (s).
+    dt : float
+        The control period (s).
+    stop_at : iterable of int, optional
+        Indices of the legs that settle at their goal before handing over.
+    stop_on_arrival : bool, optional
+        Whether the run ends once the last leg has settled at its goal.
+
+    Returns
+    -------
+    ChainTrace
+        The run.
+    """
     chain = ChainedController(legs, stop_at, dt)
     goal = chain.goal
 

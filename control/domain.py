@@ -15,13 +15,35 @@ from shapely.geometry import Polygon
 
 from minifab.control.errors import DomainError
 
+__all__ = ["COLLINEAR_TOLERANCE", "ConvexDomain"]
+
 #: Relative tolerance below which two faces count as parallel (and vertices as collinear).
 COLLINEAR_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
 class ConvexDomain:
-    """𝒫 = {x ∈ R³ : l_iᵀx − c_i ≥ 0 ∀i} (eq. 6, 7); `polygon` is the translation part, counter-clockwise."""
+    """𝒫 = {x ∈ R³ : l_iᵀx − c_i ≥ 0 ∀i} (eq. 6, 7); `polygon` is the translation part, counter-clockwise.
+
+    Parameters
+    ----------
+    polygon : tuple of (float, float)
+        Vertices of the convex translation polygon (m), not closed; stored counter-clockwise.
+    theta : tuple of (float, float)
+        The bounds [θ_min, θ_max] (rad), θ_min < θ_max.
+
+    Attributes
+    ----------
+    normals : ndarray, shape (N, 3)
+        The unit normals l_i: one per polygon edge (inward, θ component 0), then (0, 0, 1) and (0, 0, −1).
+    offsets : ndarray, shape (N,)
+        The offsets c_i, in the order of `normals`.
+
+    Raises
+    ------
+    DomainError
+        If the polygon is not convex, degenerate, has collinear vertices, or the θ bounds are invalid.
+    """
 
     polygon: tuple[tuple[float, float], ...]
     theta: tuple[float, float]
@@ -50,33 +72,102 @@ class ConvexDomain:
 
     @classmethod
     def from_polygon(cls, points: Sequence[Sequence[float]], theta: Sequence[float]) -> ConvexDomain:
-        """A domain from a convex polygon (either orientation, not closed) and [θ_min, θ_max]."""
+        """A domain from a convex polygon (either orientation, not closed) and [θ_min, θ_max].
+
+        Parameters
+        ----------
+        points : sequence of (float, float)
+            The polygon's vertices (m), clockwise or counter-clockwise, not closed.
+        theta : sequence of float
+            The bounds [θ_min, θ_max] (rad).
+
+        Returns
+        -------
+        ConvexDomain
+            The domain 𝒫 (polygon × θ bounds).
+        """
         return cls(tuple((float(p[0]), float(p[1])) for p in points), (float(theta[0]), float(theta[1])))
 
     @property
     def face_count(self) -> int:
+        """Number N of faces: the polygon's edges plus the two θ faces."""
         return len(self.offsets)
 
     def beta(self, x) -> np.ndarray:
-        """β_i(x) = l_iᵀx − c_i for every face (eq. 7); all ≥ 0 inside 𝒫. x is (3,) or (n, 3) → (N,) or (n, N)."""
+        """β_i(x) = l_iᵀx − c_i for every face (eq. 7); all ≥ 0 inside 𝒫.
+
+        Parameters
+        ----------
+        x : array_like, shape (3,) or (n, 3)
+            One state (x, y, θ) or n of them.
+
+        Returns
+        -------
+        ndarray, shape (N,) or (n, N)
+            β_i(x) for every face.
+        """
         return np.asarray(x, dtype=float) @ self.normals.T - self.offsets
 
     def margin(self, x) -> float:
-        """min_i β_i(x): the distance to the nearest face (negative outside)."""
+        """min_i β_i(x): the distance to the nearest face (negative outside).
+
+        Parameters
+        ----------
+        x : array_like, shape (3,)
+            The state (x, y, θ).
+
+        Returns
+        -------
+        float
+            min_i β_i(x).
+        """
         return float(np.min(self.beta(x)))
 
     def contains(self, x, tolerance: float = 0.0) -> bool:
+        """Whether x ∈ 𝒫, up to `tolerance`.
+
+        Parameters
+        ----------
+        x : array_like, shape (3,)
+            The state (x, y, θ).
+        tolerance : float, optional
+            How far outside a face (min_i β_i ≥ −tolerance) still counts as inside.
+
+        Returns
+        -------
+        bool
+            True if min_i β_i(x) ≥ −tolerance.
+        """
         return self.margin(x) >= -tolerance
 
     def shapely_polygon(self) -> Polygon:
+        """The translation polygon as a shapely geometry.
+
+        Returns
+        -------
+        shapely.geometry.Polygon
+            The polygon of `polygon`.
+        """
         return Polygon(self.polygon)
 
     def vertices3(self) -> np.ndarray:
-        """The 2·n vertices of the prism 𝒫 (polygon × θ bounds)."""
+        """The 2·n vertices of the prism 𝒫 (polygon × θ bounds).
+
+        Returns
+        -------
+        ndarray, shape (2n, 3)
+            The polygon's vertices at θ_min, then at θ_max.
+        """
         return np.array([[px, py, t] for t in self.theta for (px, py) in self.polygon])
 
     def inradius_xy(self) -> float:
-        """Radius of the largest disc inside the translation polygon (a size measure for tolerances)."""
+        """Radius of the largest disc inside the translation polygon (a size measure for tolerances).
+
+        Returns
+        -------
+        float
+            The inradius (m); where shapely lacks ``maximum_inscribed_circle``, 2·area/perimeter.
+        """
         poly = self.shapely_polygon()
         return float(shapely.maximum_inscribed_circle(poly).length) if hasattr(shapely, "maximum_inscribed_circle") \
             else float(poly.area / poly.length * 2.0)

@@ -13,6 +13,8 @@ import numpy as np
 
 from minifab.control.errors import ControlError
 
+__all__ = ["TABLE1_ENVELOPE", "TABLE1_FACES", "Envelope", "symmetric_half"]
+
 #: Table 1 of the paper: L_{1,2} = ±0.027 x, L_{3,4} = ±0.027 y, L_{5-12} = (±0.014, ±0.014, ±8.93e-4); s²/m, s²/rad.
 TABLE1_FACES: tuple[tuple[float, float, float], ...] = (
     (0.027, 0.0, 0.0),
@@ -28,7 +30,23 @@ TABLE1_FACES: tuple[tuple[float, float, float], ...] = (
 
 @dataclass(frozen=True)
 class Envelope:
-    """The 12-face acceleration envelope {u : Υ(u) ≤ 1} of eq. (2), (4)."""
+    """The 12-face acceleration envelope {u : Υ(u) ≤ 1} of eq. (2), (4).
+
+    Parameters
+    ----------
+    faces : tuple of (float, float, float), optional
+        The 12 face vectors q_i of Υ(u) = max_i q_iᵀu (s²/m, s²/m, s²/rad); Table 1's by default.
+
+    Attributes
+    ----------
+    q : ndarray, shape (12, 3)
+        `faces` as an array.
+
+    Raises
+    ------
+    ControlError
+        If there are not 12 finite faces of 3 components, or the origin is not interior (Υ unbounded).
+    """
 
     faces: tuple[tuple[float, float, float], ...] = TABLE1_FACES
     q: np.ndarray = field(init=False, repr=False, compare=False)
@@ -47,21 +65,55 @@ class Envelope:
         object.__setattr__(self, "faces", tuple(tuple(float(c) for c in row) for row in q))
 
     def upsilon(self, u) -> float:
-        """Υ(u) of eq. (4)."""
+        """Υ(u) of eq. (4).
+
+        Parameters
+        ----------
+        u : array_like, shape (3,)
+            An acceleration (ẍ, ÿ, θ̈).
+
+        Returns
+        -------
+        float
+            Υ(u) = max_i q_iᵀu; u is achievable iff Υ(u) ≤ 1 (2).
+        """
         return float(np.max(self.q @ np.asarray(u, dtype=float)))
 
     def max_acceleration(self, direction) -> np.ndarray:
-        """u/Υ(u): the largest achievable acceleration in the direction of u."""
+        """u/Υ(u): the largest achievable acceleration in the direction of u.
+
+        Parameters
+        ----------
+        direction : array_like, shape (3,)
+            The direction u (any non-zero length).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            u/Υ(u).
+        """
         d = np.asarray(direction, dtype=float)
         return d / self.upsilon(d)
 
     def axis_limits(self) -> np.ndarray:
-        """Largest pure acceleration along each axis, max(1/Υ(e_j), 1/Υ(−e_j)) conservatively the smaller one."""
+        """Largest pure acceleration along each axis, max(1/Υ(e_j), 1/Υ(−e_j)) conservatively the smaller one.
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            1/max(Υ(e_j), Υ(−e_j)) per axis j.
+        """
         eye = np.eye(3)
         return np.array([1.0 / max(self.upsilon(e), self.upsilon(-e)) for e in eye])
 
     def dual_norms(self) -> np.ndarray:
-        """‖q_i‖ for each face: Υ(u) ≤ max_i ‖q_i‖ · ‖u‖ (Cauchy–Schwarz)."""
+        """‖q_i‖ for each face: Υ(u) ≤ max_i ‖q_i‖ · ‖u‖ (Cauchy–Schwarz).
+
+        Returns
+        -------
+        ndarray, shape (12,)
+            The Euclidean norm of each face vector q_i.
+        """
         return np.linalg.norm(self.q, axis=1)
 
 
@@ -69,7 +121,18 @@ TABLE1_ENVELOPE = Envelope()
 
 
 def symmetric_half(faces: list[tuple[float, float, float]]) -> list[tuple[float, float, float]] | None:
-    """One face of each pair (q, −q) if the faces come in such pairs exactly, else None."""
+    """One face of each pair (q, −q) if the faces come in such pairs exactly, else None.
+
+    Parameters
+    ----------
+    faces : list of (float, float, float)
+        Face vectors q_i.
+
+    Returns
+    -------
+    list of (float, float, float) or None
+        One face of each pair (q, −q), in order of first appearance, or None if some face has no exact opposite.
+    """
     remaining = list(faces)
     half = []
     while remaining:

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["BRAKE_SHARE", "GAIN_FRACTION", "SHARPNESS", "FastField"]
+
 #: Υ of the braking decelerations of all axes at once (footnote 1's U₁ for this field); the rest is for feedback.
 BRAKE_SHARE = 0.8
 #: K_j = GAIN_FRACTION · k: the slope at the goal (certify requires k > 2 K; 0.45 let a sampled run re-exit 𝒩_v).
@@ -38,7 +40,24 @@ SHARPNESS = 4
 
 @dataclass(frozen=True)
 class FastField:
-    """Separable braking-curve field. vstar: cruise speeds v_c; accel: braking decelerations a; gain: K per axis."""
+    """Separable braking-curve field (see the module doc).
+
+    Parameters
+    ----------
+    goal : tuple of 3 float
+        The goal x* = (x, y, θ).
+    vstar : tuple of 3 float
+        The cruise speeds v_c per axis (the field's V*), > 0.
+    accel : tuple of 3 float
+        The braking decelerations a per axis, > 0.
+    gain : tuple of 3 float
+        The slope K per axis at the goal, > 0.
+
+    Raises
+    ------
+    ControlError
+        If vstar, accel or gain are not 3 positive finite numbers.
+    """
 
     goal: tuple[float, float, float]
     vstar: tuple[float, float, float]
@@ -63,7 +82,22 @@ class FastField:
     # --- design ---------------------------------------------------------------------------------------------
     @classmethod
     def design(cls, goal, params, domain=None) -> FastField:
-        """The field for `params` (envelope, V, k, V* as caps) and, if given, the area's extent from the goal."""
+        """The field for `params` (envelope, V, k, V* as caps) and, if given, the area's extent from the goal.
+
+        Parameters
+        ----------
+        goal : sequence of 3 float
+            The goal x* = (x, y, θ).
+        params : ControllerParams
+            Envelope, velocity norm V, gain k and the cruise speed caps V*.
+        domain : ConvexDomain or None, optional
+            The area; if given, the cruise speeds are proportional to its extent from the goal.
+
+        Returns
+        -------
+        FastField
+            The unscaled field (`certify` scales its cruise speeds).
+        """
         goal = tuple(float(c) for c in goal)
         V = np.asarray(params.velocity_norm, dtype=float)
         cap = np.minimum(np.asarray(params.vstar, dtype=float), 1.0 / np.sqrt(V))
@@ -89,11 +123,36 @@ class FastField:
         return self._e0
 
     def scaled(self, factor: float) -> FastField:
-        """The same field with the cruise speeds multiplied by `factor` (braking curve and gain unchanged)."""
+        """The same field with the cruise speeds multiplied by `factor` (braking curve and gain unchanged).
+
+        Parameters
+        ----------
+        factor : float
+            The scale of the cruise speeds.
+
+        Returns
+        -------
+        FastField
+            The scaled field.
+        """
         return FastField(self.goal, tuple(v * factor for v in self.vstar), self.accel, self.gain)
 
     # --- hot path: plain floats ------------------------------------------------------------------------------
     def axis_velocity(self, j: int, e: float) -> float:
+        """v̂_j at error e on axis j (plain floats, the controller's hot path).
+
+        Parameters
+        ----------
+        j : int
+            The axis: 0 (x), 1 (y) or 2 (θ).
+        e : float
+            The error e_j = x_j − x*_j.
+
+        Returns
+        -------
+        float
+            v̂_j = −sign(e)·f(|e|).
+        """
         m = e if e >= 0.0 else -e
         e0 = self._e0[j]
         b = self.gain[j] * m if m <= e0 else math.sqrt(2.0 * self.accel[j] * (m - 0.5 * e0))
@@ -103,7 +162,20 @@ class FastField:
         return -f if e >= 0.0 else f
 
     def axis_pair(self, j: int, e: float) -> tuple[float, float]:
-        """(`axis_velocity`, `axis_slope`) at once, with the same arithmetic as each."""
+        """(`axis_velocity`, `axis_slope`) at once, with the same arithmetic as each.
+
+        Parameters
+        ----------
+        j : int
+            The axis: 0 (x), 1 (y) or 2 (θ).
+        e : float
+            The error e_j = x_j − x*_j.
+
+        Returns
+        -------
+        tuple of (float, float)
+            (v̂_j, ∂v̂_j/∂x_j).
+        """
         m = e if e >= 0.0 else -e
         e0 = self._e0[j]
         if m <= e0:
@@ -120,7 +192,20 @@ class FastField:
         return (-f if e >= 0.0 else f), -db / (s * root)
 
     def axis_slope(self, j: int, e: float) -> float:
-        """∂v̂_j/∂x_j = −db/(s · s^(1/4)) with s = 1 + z⁴ (g⁵ = s^(−5/4))."""
+        """∂v̂_j/∂x_j = −db/(s · s^(1/4)) with s = 1 + z⁴ (g⁵ = s^(−5/4)).
+
+        Parameters
+        ----------
+        j : int
+            The axis: 0 (x), 1 (y) or 2 (θ).
+        e : float
+            The error e_j = x_j − x*_j.
+
+        Returns
+        -------
+        float
+            ∂v̂_j/∂x_j.
+        """
         return self.axis_pair(j, e)[1]
 
     # --- numpy versions ------------------------------------------------------------------------------------
@@ -135,26 +220,77 @@ class FastField:
         return e, b, db, s
 
     def velocity(self, x) -> np.ndarray:
-        """v̂(x); x may be (3,) or (n, 3)."""
+        """v̂(x); x may be (3,) or (n, 3).
+
+        Parameters
+        ----------
+        x : array_like, shape (3,) or (n, 3)
+            One state (x, y, θ) or n of them.
+
+        Returns
+        -------
+        ndarray, shape of x
+            v̂(x).
+        """
         e, b, _, s = self._profile(x)
         return -np.sign(e) * b * s**-0.25
 
     def slope(self, x) -> np.ndarray:
-        """Diagonal of Dv̂(x); x may be (3,) or (n, 3)."""
+        """Diagonal of Dv̂(x); x may be (3,) or (n, 3).
+
+        Parameters
+        ----------
+        x : array_like, shape (3,) or (n, 3)
+            One state (x, y, θ) or n of them.
+
+        Returns
+        -------
+        ndarray, shape of x
+            ∂v̂_j/∂x_j per axis.
+        """
         _, _, db, s = self._profile(x)
         return -db * s**-1.25
 
     def jacobian(self, x) -> np.ndarray:
+        """Dv̂(x), diagonal (the field is separable).
+
+        Parameters
+        ----------
+        x : array_like, shape (3,)
+            The state (x, y, θ).
+
+        Returns
+        -------
+        ndarray, shape (3, 3)
+            The Jacobian of v̂ at x.
+        """
         return np.diag(self.slope(x))
 
     def max_abs_slope(self) -> np.ndarray:
-        """sup |∂v̂_j/∂x_j| = K_j (at the goal: b' ≤ K and g ≤ 1 everywhere)."""
+        """sup |∂v̂_j/∂x_j| = K_j (at the goal: b' ≤ K and g ≤ 1 everywhere).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            K_j per axis.
+        """
         return np.asarray(self.gain, dtype=float)
 
     def feedforward_critical_errors(self, j: int) -> tuple[float, ...]:
         """Errors where v̂_j ∂v̂_j/∂x_j peaks: |v̂ v̂'| = K²m·g⁶ on the linear zone (rising while (b/v_c)⁴ < 1/5),
         a·g⁶ beyond it (falling), so the peak is at e₀ or, if the saturation already bites there, at
-        b = v_c·5^(−1/4) inside the linear zone."""
+        b = v_c·5^(−1/4) inside the linear zone.
+
+        Parameters
+        ----------
+        j : int
+            The axis: 0 (x), 1 (y) or 2 (θ).
+
+        Returns
+        -------
+        tuple of float
+            (−e_peak, 0, e_peak).
+        """
         e0 = self._e0[j]
         z0 = self.gain[j] * e0 / self.vstar[j]
         peak = e0 if z0**SHARPNESS <= 1.0 / (SHARPNESS + 1) else self.vstar[j] * (SHARPNESS + 1) ** -0.25 / self.gain[j]

@@ -26,6 +26,10 @@ from minifab.control.envelope import symmetric_half
 from minifab.control.errors import StartError
 from minifab.control.stop import StopController, StopPlan
 
+__all__ = [
+    "AVOID_MARGIN", "HANDOVER_DELTA", "HANDOVER_SPEED", "MODE_RANK", "ZERO_FIELD", "ControlOutput", "HybridController",
+]
+
 #: v̂ᵀv̂ at or below which the field counts as zero (the goal) in ζ and w.
 ZERO_FIELD = 1e-24
 
@@ -42,7 +46,29 @@ AVOID_MARGIN = 0.05
 
 @dataclass(frozen=True, slots=True)
 class ControlOutput:
-    """One control step: acceleration command, mode code, and the scalings used."""
+    """One control step: acceleration command, mode code, and the scalings used.
+
+    Parameters
+    ----------
+    u : tuple of 3 float
+        The acceleration command.
+    mode : str
+        The mode code: "s", "j", "vw" or "v".
+    upsilon : float
+        Υ(u) of eq. (4).
+    sigma : float, optional
+        σ of (11), Φ_V only.
+    sigma_a : float, optional
+        σ_a = Σδ_i of (25).
+    sigma_b : float, optional
+        σ_b of (27).
+    sigma_s : float, optional
+        σ_s of (31).
+    zeta : float, optional
+        ζ of (13).
+    saturated : bool, optional
+        Whether the final saturation guard u ← u/Υ(u) fired.
+    """
 
     u: tuple[float, float, float]
     mode: str
@@ -56,12 +82,19 @@ class ControlOutput:
 
 
 class HybridController:
-    """Φ_J → Φ_V for one certified area and goal. Not thread-safe; one instance per courier and area."""
+    """Φ_J → Φ_V for one certified area and goal. Not thread-safe; one instance per courier and area.
+
+    Parameters
+    ----------
+    certificate : Certificate
+        The certified area, goal and parameters.
+    control_period : float or None, optional
+        The control period dt (s), when known: it caps Φ_J's braking and steering gains at 1/dt (dead-beat), so one
+        zero-order-hold period never reverses ẋ or overshoots w = 0, which would chatter at 1 kHz. The caps only
+        shrink terms, so (2), (23) and (24) still hold. None: no cap.
+    """
 
     def __init__(self, certificate: Certificate, control_period: float | None = None) -> None:
-        """`control_period` (s), when known, caps Φ_J's braking and steering gains at 1/dt (dead-beat): one
-        zero-order-hold period never reverses ẋ or overshoots w = 0, which would chatter at 1 kHz. The caps only
-        shrink terms, so (2), (23) and (24) still hold."""
         self.certificate = certificate
         self.control_period = control_period
         self.deadbeat_gain = math.inf if not control_period else 1.0 / control_period
@@ -94,7 +127,18 @@ class HybridController:
 
     # --- envelope and norms ---------------------------------------------------------------------------------
     def upsilon(self, u) -> float:
-        """Υ(u) of eq. (4)."""
+        """Υ(u) of eq. (4).
+
+        Parameters
+        ----------
+        u : sequence of 3 float
+            An acceleration.
+
+        Returns
+        -------
+        float
+            Υ(u).
+        """
         u0, u1, u2 = u
         half = self._half_faces
         if half is not None:
@@ -102,10 +146,34 @@ class HybridController:
         return max([a * u0 + b * u1 + c * u2 for a, b, c in self.faces])
 
     def velocity_norm(self, v) -> float:
+        """‖ẋ‖_V of eq. (3).
+
+        Parameters
+        ----------
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        float
+            √(ẋᵀVẋ) with V diagonal.
+        """
         V = self.V
         return math.sqrt(V[0] * v[0] * v[0] + V[1] * v[1] * v[1] + V[2] * v[2] * v[2])
 
     def betas(self, x) -> list[float]:
+        """β_i(x) of eq. (7) for every face of the certified area.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+
+        Returns
+        -------
+        list of float
+            β_i(x) = l_iᵀx − c_i, all ≥ 0 inside 𝒫.
+        """
         x0, x1, x2 = x
         return [a * x0 + b * x1 + c * x2 - o for (a, b, c), o in zip(self.normals, self.offsets, strict=True)]
 
@@ -129,7 +197,22 @@ class HybridController:
 
     # --- domains --------------------------------------------------------------------------------------------
     def delta_sum(self, x, v, betas=None) -> float:
-        """Σ_i δ_i of (25): stopping distance over distance, summed over the faces approached."""
+        """Σ_i δ_i of (25): stopping distance over distance, summed over the faces approached.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+        betas : list of float or None, optional
+            β_i(x) if already computed (see `betas`).
+
+        Returns
+        -------
+        float
+            Σ_i δ_i (with the margin `AVOID_MARGIN`), inf if a face is approached at β_i ≤ 0.
+        """
         betas = betas if betas is not None else self.betas(x)
         total = 0.0
         for (a, b, c), beta, acc in zip(self.normals, betas, self.normal_accel, strict=True):
@@ -141,13 +224,41 @@ class HybridController:
         return total
 
     def in_velocity_neighbourhood(self, x, v) -> bool:
-        """(x, ẋ) ∈ 𝒩_v (12)."""
+        """(x, ẋ) ∈ 𝒩_v (12).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        bool
+            Whether ½‖ẋ − v̂(x)‖² < ε_v.
+        """
         vh, _ = self._field(x)
         d0, d1, d2 = v[0] - vh[0], v[1] - vh[1], v[2] - vh[2]
         return 0.5 * (d0 * d0 + d1 * d1 + d2 * d2) < self.eps_v
 
     def velocity_domain_code(self, x, v, betas=None) -> str | None:
-        """'v' in 𝒩_v, 'vw' in 𝒩_w only, None outside Φ_V's domain (incl. (3), (5) and the clearance rule)."""
+        """'v' in 𝒩_v, 'vw' in 𝒩_w only, None outside Φ_V's domain (incl. (3), (5) and the clearance rule).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+        betas : list of float or None, optional
+            β_i(x) if already computed (see `betas`).
+
+        Returns
+        -------
+        str or None
+            "v", "vw" or None.
+        """
         betas = betas if betas is not None else self.betas(x)
         margin = min(betas)
         if margin < 0.0 or self.velocity_norm(v) > 1.0:
@@ -165,7 +276,22 @@ class HybridController:
         return None
 
     def in_join_domain(self, x, v, betas=None) -> bool:
-        """Φ_J's domain: (3), (5) and Σδ_i < 1."""
+        """Φ_J's domain: (3), (5) and Σδ_i < 1.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+        betas : list of float or None, optional
+            β_i(x) if already computed (see `betas`).
+
+        Returns
+        -------
+        bool
+            Whether (x, ẋ) lies in Φ_J's domain.
+        """
         betas = betas if betas is not None else self.betas(x)
         if min(betas) < 0.0 or self.velocity_norm(v) > 1.0:
             return False
@@ -177,17 +303,58 @@ class HybridController:
 
         Φ_J's avoidance (25) brakes toward each face exactly enough to stop *on* it, so from a state whose stop is
         tight, or beside an acute corner (where Σδ < 1 is not invariant under Φ_J), it can run into the face under
-        sampling; Φ_S's plan is proven to stop inside (docs/control-stop.md). Φ_V still takes over at once."""
+        sampling; Φ_S's plan is proven to stop inside (docs/control-stop.md). Φ_V still takes over at once.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+        betas : list of float
+            β_i(x) (see `betas`).
+
+        Returns
+        -------
+        bool
+            Whether Φ_S hands over to Φ_J at (x, ẋ).
+        """
         if not self.in_join_domain(x, v, betas):
             return False
         return self.velocity_norm(v) <= HANDOVER_SPEED or self.delta_sum(x, v, betas) <= HANDOVER_DELTA
 
     def in_stop_domain(self, x, v) -> bool:
-        """Φ_S's domain 𝒟_S: (3), (5) and a straight or per-axis stop plan inside 𝒫 (an inner approximation of 𝒮)."""
+        """Φ_S's domain 𝒟_S: (3), (5) and a straight or per-axis stop plan inside 𝒫 (an inner approximation of 𝒮).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        bool
+            Whether a stop plan exists from (x, ẋ).
+        """
         return self.stopper.plan(x, v) is not None
 
     def classify(self, x, v) -> str | None:
-        """The highest controller whose domain holds the state: 'v', 'vw', 'j', 's' or None (unsavable)."""
+        """The highest controller whose domain holds the state: 'v', 'vw', 'j', 's' or None (unsavable).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        str or None
+            "v", "vw", "j", "s" or None.
+        """
         betas = self.betas(x)
         code = self.velocity_domain_code(x, v, betas)
         if code is not None:
@@ -197,16 +364,48 @@ class HybridController:
         return "s" if self.in_stop_domain(x, v) else None
 
     def in_domain(self, x, v) -> bool:
-        """Whether this controller may take over at state (x, ẋ) (used for chaining)."""
+        """Whether this controller may take over at state (x, ẋ) (used for chaining).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        bool
+            Whether `classify` is not None.
+        """
         return self.classify(x, v) is not None
 
     def reset(self) -> None:
+        """Forget the mode and the stop plan: the next `step` activates afresh."""
         self.mode = None
         self.stop_plan = None
 
     # --- control --------------------------------------------------------------------------------------------
     def step(self, x, v) -> ControlOutput:
-        """One control step at state (x, ẋ): the sequenced hybrid law."""
+        """One control step at state (x, ẋ): the sequenced hybrid law.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        ControlOutput
+            The command, the mode and the scalings used.
+
+        Raises
+        ------
+        StartError
+            If the first step's state lies outside every controller's domain (unsavable).
+        """
         mode = self.mode
         if mode is None or mode == "j" or mode == "s":
             betas = self.betas(x)

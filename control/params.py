@@ -10,6 +10,8 @@ import numpy as np
 from minifab.control.envelope import TABLE1_ENVELOPE, Envelope
 from minifab.control.errors import ControlError
 
+__all__ = ["DEFAULT_PARAMS", "ControllerParams"]
+
 
 def _triple(name: str, value) -> tuple[float, float, float]:
     arr = np.asarray(value, dtype=float)
@@ -22,9 +24,27 @@ def _triple(name: str, value) -> tuple[float, float, float]:
 class ControllerParams:
     """Parameters of the hybrid controller (Table 1 defaults).
 
-    k: velocity regulation gain of eq. (11), 1/s. alpha: α_i of eq. (9) (m, m, rad). vstar: diagonal of V* of eq.
-    (10) before certification scales it. velocity_norm: diagonal of V in ‖ẋ‖_V of eq. (3). eps_s: ε_s of eq. (31)
-    as a fraction of full capacity. field: the velocity field family ("paper" is eq. (9)).
+    Parameters
+    ----------
+    k : float, optional
+        Velocity regulation gain of eq. (11), 1/s.
+    alpha : tuple of 3 float, optional
+        α_i of eq. (9) (m, m, rad).
+    vstar : tuple of 3 float, optional
+        Diagonal of V* of eq. (10) before certification scales it.
+    velocity_norm : tuple of 3 float, optional
+        Diagonal of V in ‖ẋ‖_V of eq. (3).
+    eps_s : float, optional
+        ε_s of eq. (31) as a fraction of full capacity.
+    field : str, optional
+        The velocity field family ("paper" is eq. (9), "fast" `minifab.control.fast_field.FastField`).
+    envelope : Envelope, optional
+        The acceleration envelope Υ of eq. (4) (Table 1's by default).
+
+    Raises
+    ------
+    ControlError
+        If k or eps_s is not positive and finite, or alpha, vstar, velocity_norm are not 3 positive finite numbers.
     """
 
     k: float = 800.0

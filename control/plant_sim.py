@@ -17,13 +17,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from minifab.control.hybrid import HybridController
-from minifab.control.plant import MotorDrive, PlantCertificate, PlantConfig
+from minifab.control.plant import MotorDrive, PlantConfig
+from minifab.control.robustness import PlantCertificate
 from minifab.control.simulate import SETTLE_ANGLE, SETTLE_POSITION, SETTLE_SPEED, Trace
+
+__all__ = ["PlantRun", "PlantStepper", "SampledDataGuard", "plant_controller", "run_plant", "settle_time",
+           "simulate_plant"]
 
 
 @dataclass(frozen=True)
 class PlantRun:
-    """A plant run: the trace (true states), the estimates the controller saw and what the plant did."""
+    """A plant run: the trace (true states), the estimates the controller saw and what the plant did.
+
+    Parameters
+    ----------
+    trace : Trace
+        The trace of the true states.
+    estimates : ndarray, shape (n, 3)
+        x̂ at every step.
+    velocity_estimates : ndarray, shape (n, 3)
+        v̂ at every step.
+    saturations : int
+        Substeps in which some motor force was clipped to its derated limit.
+    pulses : tuple of (float, float, tuple of 3 float)
+        The disturbance pulses (t_start, t_end, world acceleration).
+    """
 
     trace: Trace
     estimates: np.ndarray  # (n, 3) x̂ at every step
@@ -33,9 +51,19 @@ class PlantRun:
 
     @property
     def last_pulse_end(self) -> float:
+        """The end time of the last disturbance pulse (0 if none)."""
         return max((p[1] for p in self.pulses), default=0.0)
 
     def max_estimation_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """The largest estimation errors over the run, per axis.
+
+        Returns
+        -------
+        position : ndarray, shape (3,)
+            max |x̂ − x|.
+        velocity : ndarray, shape (3,)
+            max |v̂ − v|.
+        """
         n = len(self.trace.t)
         return (np.max(np.abs(self.estimates - self.trace.x[:n]), axis=0),
                 np.max(np.abs(self.velocity_estimates - self.trace.v[:n]), axis=0))
@@ -52,6 +80,15 @@ class SampledDataGuard:
     - the join's steering (28)–(31) and braking (26) are capped at one control period's dead-beat value (the
       velocity change over dt never exceeds the velocity being removed), so full-capacity bang-bang terms do not
       chatter at 1 kHz. Scaling these terms down by λ ∈ [0, 1] keeps Υ(u) ≤ 1 and (23), (24).
+
+    Parameters
+    ----------
+    controller : HybridController
+        The guarded controller; other attributes are forwarded to it.
+    dt : float
+        The control period (s).
+    floor : float
+        The clamp floor (the plant certificate's).
     """
 
     TINY = 1e-12
@@ -66,7 +103,20 @@ class SampledDataGuard:
         return getattr(self.controller, name)
 
     def clamp(self, x, floor: float):
-        """x moved inward along the normals of the faces it is closer to than `floor`."""
+        """x moved inward along the normals of the faces it is closer to than `floor`.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        floor : float
+            The clearance wanted from every face.
+
+        Returns
+        -------
+        list of float
+            The moved position (at most three passes over the faces).
+        """
         c = self.controller
         x = list(x)
         for _ in range(3):
@@ -82,6 +132,20 @@ class SampledDataGuard:
         return x
 
     def step(self, x, v):
+        """One guarded control step at the estimate (x̂, v̂).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The estimated position.
+        v : sequence of 3 float
+            The estimated velocity.
+
+        Returns
+        -------
+        ControlOutput
+            The controller's step, its join braking and steering capped at the dead-beat value.
+        """
         c = self.controller
         x = self.clamp(x, self.TINY)
         if c.mode in (None, "j", "s"):
@@ -118,14 +182,46 @@ class SampledDataGuard:
 
 def plant_controller(pc: PlantCertificate) -> SampledDataGuard:
     """The controller for the plant: `HybridController` on the plant certificate, guarded for the control period
-    with the certificate's clamp floor."""
+    with the certificate's clamp floor.
+
+    Parameters
+    ----------
+    pc : PlantCertificate
+        The plant certificate.
+
+    Returns
+    -------
+    SampledDataGuard
+        The guarded controller.
+    """
     return SampledDataGuard(HybridController(pc.certificate), pc.control_period, pc.floor)
 
 
 def settle_time(trace: Trace, goal, *, after: float = 0.0, position: float = SETTLE_POSITION,
                 angle: float = SETTLE_ANGLE, speed: float = SETTLE_SPEED) -> float | None:
     """First time t ≥ `after` from which the true state stays settled (|e_x|, |e_y| ≤ position, |e_θ| ≤ angle,
-    ‖ẋ‖ ≤ speed) to the end of the run, or None."""
+    ‖ẋ‖ ≤ speed) to the end of the run, or None.
+
+    Parameters
+    ----------
+    trace : Trace
+        The run.
+    goal : sequence of 3 float
+        The goal x*.
+    after : float, optional
+        The earliest time counted (s).
+    position : float, optional
+        The tolerance on |e_x| and |e_y| (m).
+    angle : float, optional
+        The tolerance on |e_θ| (rad).
+    speed : float, optional
+        The tolerance on the Euclidean ‖ẋ‖.
+
+    Returns
+    -------
+    float or None
+        The settling time, None if the final state is not settled.
+    """
     ts, ok = trace.settled_mask(goal, position=position, angle=angle, speed=speed)
     ok &= ts >= after - 1e-12
     if not ok[-1]:
@@ -150,6 +246,24 @@ class PlantStepper:
     allocation `MotorDrive.forces` is only computed when that fails (a saturation, never expected under a plant
     certificate). Noise comes from ``random.Random(seed)``; pulses from ``numpy.random.default_rng(seed)``, with
     times counted from the stepper's creation.
+
+    Parameters
+    ----------
+    plant : PlantConfig
+        The plant.
+    dt : float
+        The control period (s), > 0.
+    x0 : sequence of 3 float
+        The true start state.
+    v0 : sequence of 3 float, optional
+        The true start velocity (also the estimate's v̂₀).
+    seed : int, optional
+        The seed of the noise and pulse streams.
+
+    Raises
+    ------
+    ValueError
+        If dt is not positive.
     """
 
     exact = False  # the estimate is not the truth: the drive cannot zero a velocity it only estimates
@@ -185,7 +299,18 @@ class PlantStepper:
         self.v = list(self.true_v)  # v̂₀ = v₀ (at rest, or handed over by the previous estimator)
 
     def measure(self, x) -> list[float]:
-        """y = Q(x + n), |n_j| ≤ noise_j uniform, Q rounding to the quantum (`SensorModel.measure`)."""
+        """y = Q(x + n), |n_j| ≤ noise_j uniform, Q rounding to the quantum (`SensorModel.measure`).
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The true pose.
+
+        Returns
+        -------
+        list of float
+            The measurement y.
+        """
         uniform = self._rng.uniform
         y = []
         for j in range(3):
@@ -195,6 +320,15 @@ class PlantStepper:
         return y
 
     def advance(self, u, seconds: float) -> None:
+        """Hold the command u over ``round(seconds / dt)`` control periods (at least one).
+
+        Parameters
+        ----------
+        u : sequence of 3 float
+            The world-frame acceleration command.
+        seconds : float
+            How long to hold it (s).
+        """
         for _ in range(max(1, round(seconds / self.dt))):
             self._period(u)
 
@@ -265,6 +399,33 @@ def run_plant(controller, plant: PlantConfig, x0, v0, duration: float, dt: float
 
     The observer starts at x̂₀ = y₀ (the first measurement) and v̂₀ = v0 (handed over by the previous area's
     controller, whose estimator runs continuously).
+
+    Parameters
+    ----------
+    controller : object
+        Anything with ``step(x, v)`` returning a `ControlOutput`, e.g. `plant_controller`'s guard.
+    plant : PlantConfig
+        The plant.
+    x0 : sequence of 3 float
+        The true start state.
+    v0 : sequence of 3 float
+        The true start velocity (also the observer's v̂₀).
+    duration : float
+        The simulated time (s), > 0.
+    dt : float
+        The control period (s), > 0.
+    seed : int, optional
+        The seed of the noise and pulse draws.
+
+    Returns
+    -------
+    PlantRun
+        The run.
+
+    Raises
+    ------
+    ValueError
+        If duration or dt is not positive.
     """
     if not dt > 0 or not duration > 0:
         raise ValueError(f"duration and control period must be positive (got {duration}, {dt})")
@@ -352,5 +513,28 @@ def run_plant(controller, plant: PlantConfig, x0, v0, duration: float, dt: float
 
 
 def simulate_plant(controller, plant: PlantConfig, x0, v0, duration: float, dt: float, seed: int = 0) -> Trace:
-    """The `Trace` of `run_plant` (true states; same type as `minifab.control.simulate.simulate`)."""
+    """The `Trace` of `run_plant` (true states; same type as `minifab.control.simulate.simulate`).
+
+    Parameters
+    ----------
+    controller : object
+        Anything with ``step(x, v)`` returning a `ControlOutput`, e.g. `plant_controller`'s guard.
+    plant : PlantConfig
+        The plant.
+    x0 : sequence of 3 float
+        The true start state.
+    v0 : sequence of 3 float
+        The true start velocity (also the observer's v̂₀).
+    duration : float
+        The simulated time (s), > 0.
+    dt : float
+        The control period (s), > 0.
+    seed : int, optional
+        The seed of the noise and pulse draws.
+
+    Returns
+    -------
+    Trace
+        The trace of the true states.
+    """
     return run_plant(controller, plant, x0, v0, duration, dt, seed).trace

@@ -27,13 +27,29 @@ from dataclasses import dataclass
 
 from minifab.control.envelope import symmetric_half
 
+__all__ = ["StopController", "StopPlan", "required_deceleration", "stop_distance"]
+
 #: Sign patterns of the three axes (the vertices of the command box of an axes plan).
 _MASKS = tuple(itertools.product((0.0, 1.0), repeat=3))
 
 
 @dataclass(frozen=True, slots=True)
 class StopPlan:
-    """A stop program: its family, per-axis decelerations a_j (straight: implied), stopping point and clearance."""
+    """A stop program: its family, per-axis decelerations a_j (straight: implied), stopping point and clearance.
+
+    Parameters
+    ----------
+    kind : str
+        The family: "straight" or "axes".
+    accel : tuple of 3 float
+        The per-axis decelerations a_j (in the plan's frame; for "straight" |ẋ_j|/Υ(ẋ), implied by the law).
+    stop_point : tuple of 3 float
+        The stopping point p.
+    margin : float
+        min β_i over the plan's stopping point (for "axes", the box corners at the final θ).
+    frame : tuple of (float, float), optional
+        For "axes": (cos φ, sin φ) of the frame's first translation axis.
+    """
 
     kind: str  # "straight" or "axes"
     accel: tuple[float, float, float]
@@ -43,7 +59,22 @@ class StopPlan:
 
 
 def stop_distance(speed: float, accel: float, gain: float) -> float:
-    """Distance a single axis travels under u = −clip(K ẋ, ±a) from |ẋ| = speed: ẋ²/(2a) + a/(2K²), or ẋ/K."""
+    """Distance a single axis travels under u = −clip(K ẋ, ±a) from |ẋ| = speed: ẋ²/(2a) + a/(2K²), or ẋ/K.
+
+    Parameters
+    ----------
+    speed : float
+        The initial speed |ẋ|.
+    accel : float
+        The deceleration bound a.
+    gain : float
+        The tail gain K.
+
+    Returns
+    -------
+    float
+        The stopping distance (0 at rest, inf if a ≤ 0 while moving).
+    """
     if speed <= 0.0:
         return 0.0
     if accel <= 0.0:
@@ -54,7 +85,22 @@ def stop_distance(speed: float, accel: float, gain: float) -> float:
 
 
 def required_deceleration(speed: float, room: float, gain: float) -> float:
-    """Smallest a with stop_distance(speed, a, K) ≤ room (K v²/(dK + √(d²K² − v²))), inf if even a → ∞ fails."""
+    """Smallest a with stop_distance(speed, a, K) ≤ room (K v²/(dK + √(d²K² − v²))), inf if even a → ∞ fails.
+
+    Parameters
+    ----------
+    speed : float
+        The initial speed v = |ẋ|.
+    room : float
+        The distance d available.
+    gain : float
+        The tail gain K.
+
+    Returns
+    -------
+    float
+        The smallest deceleration a (0 at rest, inf if d K ≤ v).
+    """
     if speed <= 0.0:
         return 0.0
     dk = room * gain
@@ -64,7 +110,23 @@ def required_deceleration(speed: float, room: float, gain: float) -> float:
 
 
 class StopController:
-    """Plans and executes Φ_S in one convex domain (plain floats: it runs inside the control loop)."""
+    """Plans and executes Φ_S in one convex domain (plain floats: it runs inside the control loop).
+
+    Parameters
+    ----------
+    normals : sequence of (float, float, float)
+        The face normals l_i of 𝒫, translation faces first (`ConvexDomain.normals`).
+    offsets : sequence of float
+        The offsets c_i.
+    polygon_faces : int
+        How many of the faces are translation faces (no θ component); the rest are θ faces.
+    faces : sequence of (float, float, float)
+        The envelope's face vectors q_i of eq. (4).
+    velocity_norm : sequence of 3 float
+        The diagonal of V in ‖ẋ‖_V of eq. (3).
+    gain : float
+        The tail gain K (the controller gain k).
+    """
 
     def __init__(self, normals, offsets, polygon_faces: int, faces, velocity_norm, gain: float) -> None:
         self.normals = [tuple(map(float, n)) for n in normals]
@@ -78,12 +140,36 @@ class StopController:
 
     @classmethod
     def from_certificate(cls, certificate) -> StopController:
+        """The stop controller of a certified area.
+
+        Parameters
+        ----------
+        certificate : Certificate
+            The certified area, envelope, velocity norm and gain k.
+
+        Returns
+        -------
+        StopController
+            Φ_S for that area.
+        """
         c = certificate
         return cls(c.domain.normals, c.domain.offsets, len(c.domain.polygon), c.params.envelope.q,
                    c.params.velocity_norm, c.params.k)
 
     # --- geometry -------------------------------------------------------------------------------------------
     def upsilon(self, u) -> float:
+        """Υ(u) of eq. (4).
+
+        Parameters
+        ----------
+        u : sequence of 3 float
+            An acceleration.
+
+        Returns
+        -------
+        float
+            Υ(u).
+        """
         u0, u1, u2 = u
         half = self._half_faces
         if half is not None:
@@ -106,7 +192,20 @@ class StopController:
 
     # --- planning -------------------------------------------------------------------------------------------
     def straight_plan(self, x, v) -> StopPlan | None:
-        """The straight-line full-capacity stop, if its stopping point lies in 𝒫."""
+        """The straight-line full-capacity stop, if its stopping point lies in 𝒫.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        StopPlan or None
+            The "straight" plan, or None if its stopping point lies outside 𝒫.
+        """
         ups = self.upsilon(v)
         K = self.gain
         scale = 1.0 / K if ups * K < 1.0 else 0.5 * ups + 1.0 / (2.0 * K * K * ups)
@@ -119,7 +218,22 @@ class StopController:
 
     def axes_plan(self, x, v, frame: tuple[float, float] = (1.0, 0.0)) -> StopPlan | None:
         """The curved per-axis stop in the translation frame (e₁, e₂) = ((c, s), (−s, c)) (θ is its third axis):
-        room per axis in a frame-aligned box inside 𝒫, then full capacity."""
+        room per axis in a frame-aligned box inside 𝒫, then full capacity.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+        frame : tuple of (float, float), optional
+            (c, s) = (cos φ, sin φ) of the frame's first translation axis.
+
+        Returns
+        -------
+        StopPlan or None
+            The "axes" plan, or None if some axis cannot stop within its room or the box needs Υ > 1.
+        """
         K = self.gain
         c, sn = frame
         axes = ((c, sn, 0.0), (-sn, c, 0.0), (0.0, 0.0, 1.0))
@@ -175,7 +289,18 @@ class StopController:
         return (accel[0], accel[1], accel[2])
 
     def frames(self, v) -> list[tuple[float, float]]:
-        """Translation frames tried for per-axis stops: the xy axes and one aligned with each face approached."""
+        """Translation frames tried for per-axis stops: the xy axes and one aligned with each face approached.
+
+        Parameters
+        ----------
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        list of (float, float)
+            (cos φ, sin φ) of each frame, the xy axes first.
+        """
         out = [(1.0, 0.0)]
         for i in self.xy_faces:
             a, b, _ = self.normals[i]
@@ -184,7 +309,20 @@ class StopController:
         return out
 
     def plan(self, x, v) -> StopPlan | None:
-        """The best stop plan from (x, ẋ) (largest clearance), or None if the state is outside 𝒟_S."""
+        """The best stop plan from (x, ẋ) (largest clearance), or None if the state is outside 𝒟_S.
+
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ).
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        StopPlan or None
+            The plan with the largest margin, or None.
+        """
         if self._margin(x) < 0.0:
             return None
         V = self.V
@@ -198,7 +336,20 @@ class StopController:
 
     # --- control --------------------------------------------------------------------------------------------
     def command(self, plan: StopPlan, v) -> tuple[float, float, float]:
-        """u of the plan at velocity ẋ: straight −ẋ·min(K, 1/Υ(ẋ)); axes −clip(K ẋ_j, ±a_j)."""
+        """u of the plan at velocity ẋ: straight −ẋ·min(K, 1/Υ(ẋ)); axes −clip(K ẋ_j, ±a_j).
+
+        Parameters
+        ----------
+        plan : StopPlan
+            The plan fixed at activation.
+        v : sequence of 3 float
+            The velocity ẋ.
+
+        Returns
+        -------
+        tuple of 3 float
+            The acceleration command u.
+        """
         K = self.gain
         if plan.kind == "straight":
             ups = self.upsilon(v)

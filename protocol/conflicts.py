@@ -11,6 +11,8 @@ from typing import Any
 
 from minifab.protocol.errors import ProtocolError
 
+__all__ = ["ConflictIndex", "ConflictRelation"]
+
 
 class ConflictRelation:
     """A symmetric, reflexive relation over area ids, given as pairs or as an adjacency mapping."""
@@ -35,10 +37,12 @@ class ConflictRelation:
 
     @classmethod
     def from_pairs(cls, pairs: Iterable[tuple[str, str]], areas: Iterable[str] = ()) -> ConflictRelation:
+        """The relation of ``pairs`` (areas named only in ``areas`` conflict with nothing but themselves)."""
         return cls(areas=areas, pairs=pairs)
 
     @classmethod
     def from_adjacency(cls, adjacency: Mapping[str, Iterable[str]]) -> ConflictRelation:
+        """The relation of an adjacency map: area → the areas it conflicts with."""
         pairs = [(a, b) for a, others in adjacency.items() for b in others]
         return cls(areas=adjacency.keys(), pairs=pairs)
 
@@ -150,6 +154,7 @@ class ConflictIndex(dict):
     _MISSING = object()
 
     def pop(self, key: Hashable, default: Any = _MISSING) -> Any:
+        """Remove ``key`` and return its item (``default`` if absent), keeping the index."""
         if key in self:
             item = dict.__getitem__(self, key)
             del self[key]
@@ -159,17 +164,20 @@ class ConflictIndex(dict):
         return default
 
     def popitem(self) -> tuple[Hashable, Any]:
+        """Remove and return the last inserted (key, item), keeping the index."""
         key, item = dict.popitem(self)
         del self._rank[key]
         self._changed(key, self._unindex(key))
         return key, item
 
     def setdefault(self, key: Hashable, default: Any = None) -> Any:
+        """The item of ``key``, inserting ``default`` first if absent."""
         if key not in self:
             self[key] = default
         return dict.__getitem__(self, key)
 
     def update(self, *args: Any, **kwargs: Any) -> None:
+        """Insert or replace every (key, item), indexing each."""
         for key, item in dict(*args, **kwargs).items():
             self[key] = item
 
@@ -178,10 +186,12 @@ class ConflictIndex(dict):
         return self
 
     def clear(self) -> None:
+        """Remove every item (each removal is reported to the change callback)."""
         while self:
             self.popitem()
 
     def copy(self) -> ConflictIndex:
+        """A new index with the same items (and no change callback)."""
         return _rebuild_index(self._relation, list(self.items()))
 
     def __reduce__(self):  # copies and pickles rebuild the index through __setitem__

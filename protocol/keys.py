@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 from minifab.protocol.errors import ProtocolError
 
+__all__ = ["FORBIDDEN", "ROOT", "FactoryKeys", "KeyNameError", "check_name"]
+
 ROOT = "minifab"
 FORBIDDEN = frozenset("*$/#?")
 
@@ -51,13 +53,16 @@ class FactoryKeys:
 
     @property
     def prefix(self) -> str:
+        """The root of every key of this factory: ``minifab/<factory>``."""
         return f"{ROOT}/{self.factory}"
 
     # protocol traffic
     def directed(self, dest: str, sender: str) -> str:
+        """The key of a protocol message from ``sender`` to ``dest``."""
         return f"{self.prefix}/proto/to/{check_name(dest, 'node')}/from/{check_name(sender, 'node')}"
 
     def broadcast(self, sender: str) -> str:
+        """The key of a protocol message from ``sender`` to every node."""
         return f"{self.prefix}/proto/all/from/{check_name(sender, 'node')}"
 
     def inbox(self, node: str) -> str:
@@ -65,6 +70,7 @@ class FactoryKeys:
         return f"{self.prefix}/proto/to/{check_name(node, 'node')}/from/*"
 
     def broadcasts(self) -> str:
+        """What every node subscribes to for broadcast protocol messages."""
         return f"{self.prefix}/proto/all/from/*"
 
     def sender_of(self, key: str) -> str | None:
@@ -82,12 +88,15 @@ class FactoryKeys:
 
     # membership
     def alive(self, node: str) -> str:
+        """The liveliness token of ``node``."""
         return f"{self.prefix}/alive/{check_name(node, 'node')}"
 
     def alive_all(self) -> str:
+        """Every node's liveliness token."""
         return f"{self.prefix}/alive/*"
 
     def node_of_alive(self, key: str) -> str | None:
+        """The node of a liveliness key of this factory, or None if ``key`` is not one."""
         head = f"{self.prefix}/alive/"
         key = str(key)
         node = key[len(head) :] if key.startswith(head) else ""
@@ -95,15 +104,19 @@ class FactoryKeys:
 
     # introspection and operator commands
     def reservations(self, node: str) -> str:
+        """Queryable of ``node``'s reservation snapshot."""
         return f"{self.prefix}/reservations/{check_name(node, 'node')}"
 
     def reservations_all(self) -> str:
+        """Every node's reservation snapshot."""
         return f"{self.prefix}/reservations/*"
 
     def fleet(self, node: str) -> str:
+        """Queryable of ``node`` that relays every reachable node's snapshot."""
         return f"{self.prefix}/admin/fleet/{check_name(node, 'node')}"
 
     def fleet_all(self) -> str:
+        """Every node's fleet relay."""
         return f"{self.prefix}/admin/fleet/*"
 
     def force_release(self, node: str) -> str:
@@ -111,8 +124,10 @@ class FactoryKeys:
         return f"{self.prefix}/admin/force-release/{check_name(node, 'node')}"
 
     def last_chunk(self, key: str) -> str:
+        """The last ``/`` chunk of ``key`` (a node id, for keys that end with one)."""
         return str(key).rsplit("/", 1)[-1]
 
     # reserved for the agents layer
     def telemetry(self, courier: str) -> str:
+        """The key of ``courier``'s telemetry (reserved for the agents layer)."""
         return f"{self.prefix}/telemetry/{check_name(courier, 'courier')}"

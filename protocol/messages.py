@@ -14,6 +14,35 @@ from typing import Any, ClassVar
 
 from minifab.protocol.errors import ProtocolError
 
+__all__ = [
+    "MAX_AREAS",
+    "MAX_ID_CHARS",
+    "MAX_INT",
+    "MAX_MESSAGE_BYTES",
+    "MAX_PATH",
+    "MESSAGE_TYPES",
+    "VERSION",
+    "Blocker",
+    "ForceAck",
+    "ForceRelease",
+    "Grant",
+    "Held",
+    "Inquire",
+    "MalformedMessage",
+    "Message",
+    "Probe",
+    "Queued",
+    "Release",
+    "ReleaseAck",
+    "Relinquish",
+    "Request",
+    "decode",
+    "encode",
+    "request_id",
+    "request_owner",
+    "request_seq",
+]
+
 VERSION = 2
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
@@ -45,6 +74,11 @@ def request_owner(rid: str) -> str:
     return rid.rpartition("#")[0]
 
 
+def request_seq(rid: str) -> int:
+    """The sequence number of request ``rid`` among its courier's requests."""
+    return int(rid.rpartition("#")[2])
+
+
 @dataclass(frozen=True)
 class Message:
     """Base of every message: ``sender`` node id and its Lamport clock ``lc``."""
@@ -69,6 +103,7 @@ class Request(Message):
 
     @property
     def rid(self) -> str:
+        """The id of the request: ``"<sender>#<seq>"``."""
         return request_id(self.sender, self.seq)
 
 

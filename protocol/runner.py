@@ -6,8 +6,8 @@ turns ``Granted``/``Refused`` into the results of `NodeRunner.acquire`. Every ot
 ``Deadlock``, …) and peer up/down changes go to the event streams of `NodeRunner.events`. It also answers the
 introspection and operator queries of the transport (``reservations``, ``fleet``, ``force-release``).
 
-Outputs are recognised by class name (``Send``, ``Granted``, ``Refused``, ``Released``, ``Deadlock``), so the
-runner depends only on the node's documented interface, and a fake node works in tests. The voter committee is the
+Outputs are dispatched by class (``Send``, ``Granted``, ``Refused``, ``Deadlock`` of `minifab.protocol.outputs`;
+any other output is only published), so a fake node in tests returns those same classes. The voter committee is the
 node's business (``ReservationNode(..., voters=...)``): a ``Send`` to one voter is an ordinary unicast, and the
 snapshot answered to ``reservations`` queries carries the node's ``voters`` and ``quorum``.
 """
@@ -25,9 +25,12 @@ from typing import Any
 
 from minifab.protocol.errors import ProtocolError
 from minifab.protocol.keys import check_name
+from minifab.protocol.outputs import Deadlock, Granted, Refused, Send
 from minifab.protocol.transport import Handlers, Responder, Transport
 
-log = logging.getLogger("minifab.protocol.runner")
+__all__ = ["AcquireTimedOut", "ForceReleased", "NodeRunner", "PeerChange", "RunnerStats", "to_jsonable"]
+
+_log = logging.getLogger("minifab.protocol.runner")
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,8 @@ class ForceReleased:
 
 @dataclass
 class RunnerStats:
+    """What a `NodeRunner` did: node calls that raised, ticks, answers, messages."""
+
     node_errors: int = 0
     ticks: int = 0
     grants: int = 0
@@ -114,10 +119,12 @@ class NodeRunner:
 
     @property
     def node_id(self) -> str:
+        """The node's id (the transport's)."""
         return self.transport.node_id
 
     @property
     def alive_peers(self) -> frozenset[str]:
+        """Peers whose liveliness token is present now (telemetry only)."""
         return frozenset(self._alive)
 
     # ----------------------------------------------------------------------------------------- lifecycle
@@ -172,6 +179,8 @@ class NodeRunner:
         return request_id
 
     async def wait_for(self, request_id: Any, areas: Sequence[str], timeout: float | None = None) -> Any:
+        """The ``Granted`` or ``Refused`` of a `submit`-ted request, or `AcquireTimedOut` (withdrawn) after
+        ``timeout`` seconds."""
         future = self._waiting.get(request_id)
         if future is None:
             raise KeyError(f"request {request_id!r} was not submitted through this runner, or already awaited")
@@ -181,7 +190,7 @@ class NodeRunner:
             if future.done() and not future.cancelled():
                 return future.result()  # answered at the very moment of the timeout
             self.withdraw(request_id)
-            if future.done() and not future.cancelled() and type(future.result()).__name__ == "Granted":
+            if future.done() and not future.cancelled() and isinstance(future.result(), Granted):
                 return future.result()  # a held request cannot be withdrawn: report its grant
             return AcquireTimedOut(request_id, tuple(areas))
         finally:
@@ -193,17 +202,19 @@ class NodeRunner:
         self._step(lambda now: self.node.release(areas, now))
 
     def withdraw(self, request_id: Any) -> None:
+        """Abandon a pending request (its waiter gets the node's ``Refused``)."""
         self._step(lambda now: self.node.withdraw(request_id, now))
 
     def force_release(self, courier: str) -> int:
         """Operator action: drop every grant this node holds for ``courier`` (logged)."""
-        log.warning("operator force-release of courier %s at node %s", courier, self.node_id)
+        _log.warning("operator force-release of courier %s at node %s", courier, self.node_id)
         outputs = list(self.node.force_release(courier, self.clock()) or [])  # ProtocolError: bad courier
         self._apply(outputs)
         self._publish(ForceReleased(courier, len(outputs)))
         return len(outputs)
 
     def snapshot(self) -> dict[str, Any]:
+        """The node's snapshot, JSON-able, with this runner's ``alive_peers``."""
         snap = to_jsonable(self.node.snapshot())
         if not isinstance(snap, dict):
             snap = {"snapshot": snap}
@@ -235,7 +246,7 @@ class NodeRunner:
             result = call(self.clock())
         except Exception:
             self.stats.node_errors += 1
-            log.exception("node %s raised; input dropped", self.node_id)
+            _log.exception("node %s raised; input dropped", self.node_id)
             result = []
         outputs = list(result or [])
         self._apply(outputs)
@@ -243,38 +254,42 @@ class NodeRunner:
 
     def _apply(self, outputs: Iterable[Any]) -> None:
         for output in outputs:
-            kind = type(output).__name__
-            if kind == "Send":
-                self.stats.sent += 1
-                try:
-                    self.transport.send(output.to, output.data)
-                except Exception:
-                    log.exception("send to %s failed; the protocol retransmits", output.to)
-                continue
-            if kind in ("Granted", "Refused"):
-                if kind == "Granted":
+            match output:
+                case Send(to=to, data=data):
+                    self.stats.sent += 1
+                    try:
+                        self.transport.send(to, data)
+                    except Exception:
+                        _log.exception("send to %s failed; the protocol retransmits", to)
+                    continue
+                case Granted():
                     self.stats.grants += 1
-                else:
+                    self._answer(output)
+                case Refused():
                     self.stats.refusals += 1
-                future = self._waiting.get(output.request_id)
-                if future is not None and not future.done():
-                    future.set_result(output)
-            elif kind == "Deadlock":
-                self.stats.deadlocks += 1
+                    self._answer(output)
+                case Deadlock():
+                    self.stats.deadlocks += 1
             self._publish(output)
         self._reschedule()
         if self.after_step is not None:  # every node call's outputs pass here (steps, submit, force_release)
             try:
                 self.after_step()
             except Exception:
-                log.exception("after_step of node %s failed", self.node_id)
+                _log.exception("after_step of node %s failed", self.node_id)
+
+    def _answer(self, result: Granted | Refused) -> None:
+        """Resolve the `acquire` / `wait_for` of ``result``'s request, if one waits."""
+        future = self._waiting.get(result.request_id)
+        if future is not None and not future.done():
+            future.set_result(result)
 
     def _publish(self, event: Any) -> None:
         if self.on_output is not None:
             try:
                 self.on_output(event)
             except Exception:
-                log.exception("output hook failed")
+                _log.exception("output hook failed")
         for queue in self._streams:
             queue.put_nowait(event)
 

@@ -6,10 +6,8 @@
 * :class:`Cluster` — many `ReservationNode`s with `MemoryStore`s: crash (drop the node, keep its store), restart,
   partition, heal, operator force-release. It checks the **safety invariant after every event**: no two distinct
   couriers hold conflicting areas (a crashed courier keeps what it held), and no voter holds conflicting grants.
-* :class:`RandomCourier` — a workload: request 1–2 areas, hold, sometimes hold-and-wait for the next areas (which
-  can deadlock; the yielder named by `Deadlock` withdraws and backs out), release.
-* :func:`run_seed` — one seeded scenario with faults, then a fault-free settling phase and the **liveness check**:
-  every request resolved, everything released, no voter state left.
+
+The seeded soak workload that runs on it (`RandomCourier`, `run_seed`, the scenario families) is in ``soak.py``.
 """
 
 from __future__ import annotations
@@ -20,24 +18,16 @@ import random
 import zlib
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
+from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.errors import ProtocolError
-from minifab.protocol.node import (
-    Deadlock,
-    Granted,
-    NodeConfig,
-    Output,
-    Refused,
-    Released,
-    ReservationNode,
-    Send,
-)
+from minifab.protocol.node import ReservationNode
+from minifab.protocol.outputs import Granted, Output, Refused, Send
 from minifab.protocol.store import MemoryStore, Store
 
-ACQUIRE_TAGS = ("req", "grant", "queued", "inquire", "relinquish", "held")
-
+__all__ = ["Cluster", "EventLoop", "NetConfig", "OutputListener", "SimNetwork", "SimulationError"]
 
 class SimulationError(ProtocolError):
     """The simulation itself misbehaved (e.g. a node's timer never advances)."""
@@ -54,12 +44,15 @@ class EventLoop:
         self.events = 0
 
     def at(self, when: float, callback: Callable[[], None]) -> None:
+        """Run ``callback`` at virtual time ``when`` (not before now)."""
         heapq.heappush(self._heap, (max(when, self.now), next(self._counter), callback))
 
     def after(self, delay: float, callback: Callable[[], None]) -> None:
+        """Run ``callback`` ``delay`` seconds from now."""
         self.at(self.now + delay, callback)
 
     def run_until(self, end: float, after_event: Callable[[], None] | None = None) -> None:
+        """Run every callback due by ``end`` in order (``after_event`` after each), then advance the clock to it."""
         while self._heap and self._heap[0][0] <= end:
             when, _, callback = heapq.heappop(self._heap)
             self.now = when
@@ -93,15 +86,19 @@ class SimNetwork:
         self.dropped = 0
 
     def connected(self, a: str, b: str) -> bool:
+        """Whether ``a`` and ``b`` are on the same side of the current partition."""
         return self.group.get(a, 0) == self.group.get(b, 0)
 
     def partition(self, sides: list[set[str]]) -> None:
+        """Cut the network into ``sides`` (nodes on no side are on side 0 with the first)."""
         self.group = {node: index for index, side in enumerate(sides) for node in side}
 
     def heal(self) -> None:
+        """End every partition."""
         self.group = {}
 
     def send(self, sender: str, to: str, data: bytes, deliver: Callable[[str, str, bytes], None]) -> None:
+        """Maybe drop, maybe duplicate, delay; ``deliver(sender, to, data)`` each copy that arrives connected."""
         cfg = self.config
         rng = self.rng
         if rng.random() < cfg.drop or not self.connected(sender, to):
@@ -162,9 +159,11 @@ class Cluster:
 
     # -------------------------------------------------------------------------------------------- membership
     def alive(self, node: str) -> bool:
+        """Whether ``node`` runs now."""
         return node in self.nodes
 
     def start(self, node: str) -> None:
+        """(Re)start ``node`` on its store; check that it holds no more than it physically occupies."""
         if node in self.nodes or node in self.removed:
             raise SimulationError(f"node {node!r} cannot start: running or removed")
         physically_held = self.crashed_holdings.pop(node, frozenset())
@@ -187,6 +186,7 @@ class Cluster:
         self._touched.add(node)
 
     def crash(self, node: str) -> None:
+        """Drop the node object (and its deferred changes), keep its store; it keeps occupying what it held."""
         instance = self.nodes.pop(node, None)
         if instance is None:
             return
@@ -219,12 +219,15 @@ class Cluster:
         return rid
 
     def release(self, node: str, areas: frozenset[str]) -> None:
+        """``node`` releases ``areas``."""
         self._after(node, self.nodes[node].release(areas, self.loop.now))
 
     def withdraw(self, node: str, rid: str) -> None:
+        """``node`` withdraws its pending request ``rid``."""
         self._after(node, self.nodes[node].withdraw(rid, self.loop.now))
 
     def force_release(self, operator_node: str, courier: str) -> None:
+        """An operator at ``operator_node`` force-releases ``courier``."""
         self._after(operator_node, self.nodes[operator_node].force_release(courier, self.loop.now))
 
     def _after(self, node: str, out: list[Output]) -> None:
@@ -324,407 +327,12 @@ class Cluster:
                         )
 
     def run_until(self, end: float) -> None:
+        """Run the simulation to virtual time ``end``, checking safety after every event."""
         self.loop.run_until(end, self.check_safety)
 
     def total_counters(self) -> Counter[str]:
+        """Every node's counters summed, over every incarnation."""
         total = Counter(self.counters)
         for instance in self.nodes.values():
             total.update(instance.counters)
         return total
-
-
-# ----------------------------------------------------------------------------------------------------- workload
-@dataclass(frozen=True)
-class WorkloadConfig:
-    requests_per_courier: int = 3
-    max_areas_per_request: int = 2
-    hold: tuple[float, float] = (0.005, 0.08)
-    think: tuple[float, float] = (0.0, 0.05)
-    chain: float = 0.3  # probability of requesting the next areas while still holding (hold-and-wait)
-
-
-class RandomCourier:
-    """A courier of the simulation: asks, holds, moves on, releases; yields when told it is a deadlock's yielder."""
-
-    def __init__(self, cluster: Cluster, node: str, rng: random.Random, config: WorkloadConfig, log: SimLog):
-        self.cluster = cluster
-        self.node = node
-        self.rng = rng
-        self.config = config
-        self.log = log
-        self.pending: str | None = None
-        self.active = True
-        self.areas = sorted(cluster.conflicts.areas)
-
-    @property
-    def _instance(self) -> ReservationNode | None:
-        return self.cluster.nodes.get(self.node) if self.active else None
-
-    def begin(self) -> None:
-        """Called at (re)start: reconcile (whatever the node still holds is released after a while), then work."""
-        self._later(self.config.hold, self._step)
-
-    def _later(self, span: tuple[float, float], action: Callable[[], None]) -> None:
-        def run() -> None:
-            if self._instance is not None:
-                action()
-
-        self.cluster.loop.after(self.rng.uniform(*span), run)
-
-    def _pick(self) -> frozenset[str]:
-        count = self.rng.randint(1, min(self.config.max_areas_per_request, len(self.areas)))
-        return frozenset(self.rng.sample(self.areas, count))
-
-    def _step(self) -> None:
-        instance = self._instance
-        if instance is None or self.pending is not None:
-            return
-        budget_left = self.log.budget[self.node] > 0
-        held = instance.held
-        if budget_left and (not held or self.rng.random() < self.config.chain):
-            self.log.budget[self.node] -= 1
-            areas = self._pick()
-            self.log.issued[self.node] = self.log.issued.get(self.node, 0) + 1
-            self.pending = "?"
-            rid = self.cluster.request(self.node, areas)
-            if self.pending == "?":  # not resolved synchronously
-                self.pending = rid
-                self.log.open[rid] = self.cluster.loop.now
-            return
-        if held:
-            self.cluster.release(self.node, held)
-        if self.log.budget[self.node] > 0:
-            self._later(self.config.think, self._step)
-
-    def on_output(self, item: Output) -> None:
-        now = self.cluster.loop.now
-        if isinstance(item, Granted):
-            started = self.log.open.pop(item.request_id, now)
-            self.log.time_to_grant.append(now - started)
-            self.log.grants += 1
-            if self.pending in (item.request_id, "?"):
-                self.pending = None
-            instance = self._instance
-            if instance is not None:
-                old = instance.held - item.areas
-
-                def move_on() -> None:
-                    if old and self._instance is not None:
-                        self.cluster.release(self.node, old & self._instance.held)
-
-                self._later((0.0, self.config.hold[0]), move_on)
-                self._later(self.config.hold, self._step)
-        elif isinstance(item, Refused):
-            self.log.open.pop(item.request_id, None)
-            self.log.refused[item.reason.split(":")[0]] += 1
-            if self.pending in (item.request_id, "?"):
-                self.pending = None
-                instance = self._instance
-                if instance is not None and instance.held:  # back out of what it held while waiting
-                    self.cluster.release(self.node, instance.held)
-                self._later(self.config.think, self._step)
-        elif isinstance(item, Deadlock):
-            self.log.deadlocks += 1
-            if item.yielder == self.node and item.request_id == self.pending:
-                self.cluster.withdraw(self.node, item.request_id)
-        elif isinstance(item, Released):
-            pass
-
-
-@dataclass
-class SimLog:
-    """What the workload observed."""
-
-    budget: dict[str, int] = field(default_factory=dict)
-    issued: dict[str, int] = field(default_factory=dict)
-    open: dict[str, float] = field(default_factory=dict)  # request id -> time requested
-    time_to_grant: list[float] = field(default_factory=list)
-    grants: int = 0
-    deadlocks: int = 0
-    lost_in_crash: int = 0  # requests whose process crashed before their record was persisted (released at restart)
-    refused: Counter[str] = field(default_factory=Counter)
-
-
-# ----------------------------------------------------------------------------------------------------- scenario
-@dataclass(frozen=True)
-class ScenarioConfig:
-    """One seeded run: cluster shape, faults during ``[0, fault_until]``, then ``settle`` seconds fault-free."""
-
-    nodes: tuple[int, int] = (3, 5)  # inclusive range
-    committee: tuple[int, int] | None = None  # voter committee size range (None: every node votes)
-    areas: tuple[int, int] = (2, 5)
-    conflict_probability: float = 0.35
-    net: NetConfig = NetConfig()
-    workload: WorkloadConfig = WorkloadConfig()
-    node: NodeConfig = field(default_factory=NodeConfig)
-    fault_until: float = 1.0
-    settle: float = 30.0
-    crash_rate: float = 1.5  # crashes per second of fault phase (Poisson)
-    partition_rate: float = 1.5
-    removal_probability: float = 0.1  # per run: one courier is removed and force-released
-    downtime: tuple[float, float] = (0.02, 0.4)
-    partition_span: tuple[float, float] = (0.05, 0.5)
-
-
-@dataclass
-class SimResult:
-    seed: int
-    nodes: int
-    areas: int
-    violations: list[str]
-    liveness: list[str]
-    requests: int
-    grants: int
-    refused: dict[str, int]
-    deadlocks: int
-    time_to_grant: list[float]
-    messages: int
-    acquire_messages: int
-    malformed: int
-    events: int
-    crashes: int
-    partitions: int
-    removed: list[str]
-    voters: int = 0
-    lost_in_crash: int = 0
-    recovered: int = 0  # lazy requests found pending at a restart and recovered from the voters
-
-    @property
-    def ok(self) -> bool:
-        return not self.violations and not self.liveness
-
-
-def random_relation(rng: random.Random, count: int, probability: float) -> ConflictRelation:
-    areas = [f"A{i}" for i in range(count)]
-    pairs = [(a, b) for i, a in enumerate(areas) for b in areas[i + 1 :] if rng.random() < probability]
-    return ConflictRelation(areas, pairs)
-
-
-def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
-    """Run one seeded scenario; safety is checked after every event, liveness at the end."""
-    rng = random.Random(seed)
-    n = rng.randint(*config.nodes)
-    roster = [f"n{i}" for i in range(n)]
-    relation = random_relation(rng, rng.randint(*config.areas), config.conflict_probability)
-    voters = None
-    if config.committee is not None:  # drawn only for committee families: the other families' seeds are unchanged
-        low, high = config.committee
-        voters = sorted(rng.sample(roster, rng.randint(min(low, n), min(high, n))))
-    cluster = Cluster(roster, relation, random.Random(rng.random()), config.net, config.node, voters=voters)
-    log = SimLog(budget=dict.fromkeys(roster, config.workload.requests_per_courier))
-    couriers: dict[str, RandomCourier] = {}
-    work_rng = random.Random(rng.random())
-
-    def route(node: str, item: Output) -> None:
-        courier = couriers.get(node)
-        if courier is not None:
-            courier.on_output(item)
-
-    cluster.listeners.append(route)
-
-    def boot(node: str) -> None:
-        old = couriers.get(node)
-        if old is not None:
-            old.active = False
-        courier = RandomCourier(cluster, node, work_rng, config.workload, log)
-        couriers[node] = courier
-        cluster.start(node)
-        for rid in cluster.nodes[node].ghost_requests:  # died with the crashed process before it was persisted
-            if log.open.pop(rid, None) is not None:
-                log.lost_in_crash += 1
-        courier.begin()
-
-    def crash(node: str) -> None:
-        old = couriers.get(node)
-        if old is not None:
-            old.active = False
-            if old.pending not in (None, "?"):
-                pass  # resolved as Refused("restarted") when the node restarts
-        cluster.crash(node)
-
-    for node in roster:
-        boot(node)
-
-    crashes = partitions = 0
-    fault_rng = random.Random(rng.random())
-    t = 0.0
-    while config.crash_rate > 0:
-        t += fault_rng.expovariate(config.crash_rate)
-        if t >= config.fault_until:
-            break
-        crashes += 1
-
-        def do_crash(at_seed: float = fault_rng.random(), down: float = fault_rng.uniform(*config.downtime)):
-            live = [x for x in roster if cluster.alive(x)]
-            if not live:
-                return
-            victim = live[int(at_seed * len(live))]
-            crash(victim)
-            restart_at = min(cluster.loop.now + down, config.fault_until)
-            cluster.loop.at(restart_at, lambda: victim in cluster.removed or cluster.alive(victim) or boot(victim))
-
-        cluster.loop.at(t, do_crash)
-    t = 0.0
-    while config.partition_rate > 0:
-        t += fault_rng.expovariate(config.partition_rate)
-        if t >= config.fault_until:
-            break
-        partitions += 1
-        shuffled = roster[:]
-        fault_rng.shuffle(shuffled)
-        cut = fault_rng.randint(1, n - 1)
-        sides = [set(shuffled[:cut]), set(shuffled[cut:])]
-        span = fault_rng.uniform(*config.partition_span)
-        cluster.loop.at(t, lambda sides=sides: cluster.network.partition(sides))
-        cluster.loop.at(min(t + span, config.fault_until), cluster.network.heal)
-    removed: list[str] = []
-    victim = fault_rng.choice(roster) if fault_rng.random() < config.removal_probability else None
-    if victim is not None and voters is not None and victim in voters and len(voters) - 1 < len(voters) // 2 + 1:
-        # Removing this voter forever would leave no majority of the committee: liveness is then impossible by
-        # design (see docs/protocol.md), so remove a non-voter instead, if there is one.
-        others = [x for x in roster if x not in voters]
-        victim = fault_rng.choice(others) if others else None
-    if victim is not None:
-        removed.append(victim)
-        when = fault_rng.uniform(0, config.fault_until)
-
-        def do_remove() -> None:
-            crash(victim)
-            cluster.remove(victim)
-            log.budget[victim] = 0
-
-            def operator() -> None:
-                live = [x for x in roster if cluster.alive(x)]
-                if live:
-                    cluster.force_release(live[0], victim)
-                else:
-                    cluster.loop.after(0.05, operator)
-
-            # The operator acts once the removed courier's last messages have drained from the network.
-            cluster.loop.after(2 * config.net.delay_max + 0.05, operator)
-
-        cluster.loop.at(when, do_remove)
-
-    def end_faults() -> None:
-        cluster.network.heal()
-        for node in roster:
-            if node not in cluster.removed and not cluster.alive(node):
-                boot(node)
-
-    cluster.loop.at(config.fault_until, end_faults)
-    end = config.fault_until + config.settle
-    cluster.run_until(end)
-
-    liveness: list[str] = []
-    for node in roster:
-        if node in cluster.removed:
-            continue
-        instance = cluster.nodes.get(node)
-        if instance is None:
-            liveness.append(f"{node} is not running at the end")
-            continue
-        if log.budget[node] > 0:
-            liveness.append(f"{node} still had {log.budget[node]} requests to make")
-        if instance.pending_requests():
-            liveness.append(f"{node} still waits for {sorted(instance.pending_requests())}")
-        if instance.held:
-            liveness.append(f"{node} still holds {sorted(instance.held)}")
-        if instance.voter_grants():
-            liveness.append(f"voter {node} still grants {sorted(instance.voter_grants())}")
-        snap = instance.snapshot()
-        if snap["voter_queue"]:
-            liveness.append(f"voter {node} still queues {[q['request_id'] for q in snap['voter_queue']]}")
-        if snap["releasing"]:
-            liveness.append(f"{node} still releasing {snap['releasing']}")
-    unresolved = [rid for rid in log.open if rid.rpartition("#")[0] not in cluster.removed]
-    if unresolved:
-        liveness.append(f"requests never granted nor refused: {sorted(unresolved)}")
-    totals = cluster.total_counters()
-    return SimResult(
-        seed=seed,
-        nodes=n,
-        areas=len(relation.areas),
-        violations=cluster.violations,
-        liveness=liveness,
-        requests=sum(log.issued.values()),
-        grants=log.grants,
-        refused=dict(log.refused),
-        deadlocks=log.deadlocks,
-        time_to_grant=log.time_to_grant,
-        messages=totals["sent"],
-        acquire_messages=sum(totals[f"sent_{tag}"] for tag in ACQUIRE_TAGS),
-        malformed=totals["malformed"],
-        events=cluster.loop.events,
-        crashes=crashes,
-        partitions=partitions,
-        removed=removed,
-        voters=len(voters) if voters is not None else n,
-        lost_in_crash=log.lost_in_crash,
-        recovered=totals["recovering"],
-    )
-
-
-def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None = None) -> tuple[float, float]:
-    """Messages per acquisition and per full cycle (with release) for one courier alone on a lossless network.
-
-    ``voters``: committee size (the last ``voters`` nodes, so the requester ``n0`` is not a voter unless every node
-    is): 2·voters messages per acquisition instead of 2(N−1)."""
-    relation = ConflictRelation(["A"])
-    roster = [f"n{i}" for i in range(nodes)]
-    committee = None if voters is None else roster[nodes - voters :]
-    cluster = Cluster(roster, relation, random.Random(0), NetConfig(drop=0.0, duplicate=0.0), voters=committee)
-    for node in roster:
-        cluster.start(node)
-    acquire = 0
-    total = 0
-    for _ in range(acquisitions):
-        before = cluster.total_counters()
-        cluster.request("n0", frozenset({"A"}))
-        cluster.run_until(cluster.loop.now + 0.1)
-        middle = cluster.total_counters()
-        if cluster.nodes["n0"].held != {"A"}:
-            raise SimulationError("uncontended acquisition did not complete")
-        cluster.release("n0", frozenset({"A"}))
-        cluster.run_until(cluster.loop.now + 0.1)
-        after = cluster.total_counters()
-        acquire += middle["sent"] - before["sent"]
-        total += after["sent"] - before["sent"]
-    return acquire / acquisitions, total / acquisitions
-
-
-SCENARIOS: dict[str, ScenarioConfig] = {
-    "default": ScenarioConfig(),
-    "clean": ScenarioConfig(
-        crash_rate=0.0, partition_rate=0.0, removal_probability=0.0, net=NetConfig(drop=0.0, duplicate=0.0)
-    ),
-    "contended": ScenarioConfig(nodes=(5, 7), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)),
-    "lossy": ScenarioConfig(net=NetConfig(drop=0.4, duplicate=0.3, delay_max=0.1), settle=90.0),
-    "faulty": ScenarioConfig(crash_rate=6.0, partition_rate=6.0, removal_probability=0.3, fault_until=2.0),
-    "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5)),
-    "committee_contended": ScenarioConfig(
-        nodes=(5, 8), committee=(3, 5), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)
-    ),
-    # lazy "held" (NodeConfig.lazy_held): restarts recover requests from the voters. No removals: with a voter gone
-    # for good a recovery can stall (liveness only), see docs/protocol.md "Lazy held".
-    "lazy": ScenarioConfig(node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0),
-    "lazy_committee": ScenarioConfig(
-        nodes=(4, 9), committee=(1, 5), node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0
-    ),
-    # thrifty requests (a quorum first, the rest on retransmission), with and without a committee
-    "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True)),
-    "thrifty_committee": ScenarioConfig(
-        nodes=(4, 9), committee=(3, 5), node=NodeConfig(thrifty=True, lazy_held=True), removal_probability=0.0
-    ),
-}
-"""Named scenario families; ``mixed`` (see :func:`scenario_for`) rotates through them by seed."""
-
-
-def scenario_for(profile: str, seed: int) -> tuple[str, ScenarioConfig]:
-    """The scenario a soak ``profile`` runs for ``seed`` (``mixed``: every family in turn)."""
-    if profile == "mixed":
-        names = sorted(SCENARIOS)
-        name = names[seed % len(names)]
-        return name, SCENARIOS[name]
-    if profile not in SCENARIOS:
-        raise ProtocolError(f"unknown soak profile {profile!r}: choose one of mixed, {', '.join(sorted(SCENARIOS))}")
-    return profile, SCENARIOS[profile]

@@ -23,6 +23,8 @@ from typing import Any, Protocol
 
 from minifab.protocol.errors import ProtocolError
 
+__all__ = ["DURABILITY", "Batch", "MemoryStore", "SqliteStore", "Store", "StoreState"]
+
 
 @dataclass
 class StoreState:
@@ -47,15 +49,19 @@ class Batch:
         return bool(self.ops)
 
     def set_meta(self, key: str, value: int) -> None:
+        """Set counter ``key`` of table ``meta``."""
         self.ops.append(("meta", (key, value)))
 
     def put_grant(self, rid: str, record: dict[str, Any]) -> None:
+        """Write this voter's grant for ``rid``."""
         self.ops.append(("put_grant", (rid, record)))
 
     def delete_grant(self, rid: str) -> None:
+        """Delete this voter's grant for ``rid``."""
         self.ops.append(("del_grant", (rid,)))
 
     def add_tombstone(self, requester: str, seq: int) -> None:
+        """Request ``seq`` of ``requester`` is finished: never grant it."""
         self.ops.append(("tomb", (requester, seq)))
 
     def set_low_water(self, requester: str, low_water: int) -> None:
@@ -63,29 +69,37 @@ class Batch:
         self.ops.append(("lwm", (requester, low_water)))
 
     def set_forced(self, courier: str, incarnation: int) -> None:
+        """``courier``'s incarnations up to ``incarnation`` were force-released (kept as a maximum)."""
         self.ops.append(("forced", (courier, incarnation)))
 
     def put_own(self, rid: str, record: dict[str, Any]) -> None:
+        """Write this courier's record of request ``rid``."""
         self.ops.append(("put_own", (rid, record)))
 
     def delete_own(self, rid: str) -> None:
+        """Forget this courier's request ``rid`` (finished everywhere)."""
         self.ops.append(("del_own", (rid,)))
 
     def put_force(self, op: str, courier: str) -> None:
+        """Record force-release operation ``op`` of ``courier`` (until acknowledged)."""
         self.ops.append(("put_force", (op, courier)))
 
     def delete_force(self, op: str) -> None:
+        """Forget force-release operation ``op`` (acknowledged by all)."""
         self.ops.append(("del_force", (op,)))
 
 
 class Store(Protocol):
     """What a node needs from its persistence."""
 
-    def load(self) -> StoreState: ...
+    def load(self) -> StoreState:
+        """Everything persisted (a copy the caller may keep)."""
 
-    def apply(self, batch: Batch) -> None: ...
+    def apply(self, batch: Batch) -> None:
+        """Apply ``batch`` atomically and durably before returning (raises if it could not)."""
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Release the store's resources."""
 
 
 def _apply_to(state: StoreState, batch: Batch) -> None:
@@ -128,15 +142,17 @@ class MemoryStore:
         self.commits = 0
 
     def load(self) -> StoreState:
+        """A deep copy of the state."""
         return copy.deepcopy(self._state)
 
     def apply(self, batch: Batch) -> None:
+        """Apply ``batch`` (counted in ``commits`` unless empty)."""
         if batch:
             _apply_to(self._state, batch)
             self.commits += 1
 
     def close(self) -> None:
-        pass
+        """Nothing to release."""
 
 
 _SCHEMA = """
@@ -174,6 +190,7 @@ class SqliteStore:
         self.commits = 0
 
     def load(self) -> StoreState:
+        """Read every table."""
         db = self._db
         try:
             state = StoreState()
@@ -190,6 +207,7 @@ class SqliteStore:
         return state
 
     def apply(self, batch: Batch) -> None:
+        """Apply ``batch`` in one ``BEGIN IMMEDIATE … COMMIT`` transaction (rolled back on error)."""
         if not batch:
             return
         with self._lock:
@@ -242,5 +260,6 @@ class SqliteStore:
             raise ProtocolError(f"unknown store operation {op!r}")
 
     def close(self) -> None:
+        """Close the database connection."""
         with self._lock:
             self._db.close()

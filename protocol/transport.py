@@ -27,7 +27,25 @@ from minifab.protocol.errors import ProtocolError
 from minifab.protocol.keys import FactoryKeys
 from minifab.protocol.zenoh_config import SessionSettings, build_config
 
-log = logging.getLogger("minifab.protocol.transport")
+__all__ = [
+    "Handlers",
+    "InMemoryHub",
+    "InMemoryTransport",
+    "MessageHandler",
+    "PeerHandler",
+    "QueryHandler",
+    "Responder",
+    "Transport",
+    "TransportError",
+    "TransportStats",
+    "ZenohTransport",
+    "decode_json_replies",
+    "open_client_session",
+    "open_session",
+    "query_blocking",
+]
+
+_log = logging.getLogger("minifab.protocol.transport")
 
 
 class TransportError(ProtocolError):
@@ -43,19 +61,27 @@ PeerHandler = Callable[[str, bool], None]
 class Responder(Protocol):
     """One pending query: reply zero or more times, then finish."""
 
-    def reply(self, payload: bytes) -> None: ...
+    def reply(self, payload: bytes) -> None:
+        """Send one reply."""
 
-    def finish(self) -> None: ...
+    def finish(self) -> None:
+        """No more replies: the querier's wait ends."""
 
 
 QueryHandler = Callable[[str, str, bytes, Responder], None]
 """``(kind, subject, payload, responder)``; kind is ``reservations``, ``fleet`` or ``force-release``."""
 
 
+def _ignore_peer(peer: str, alive: bool) -> None:
+    """The default `Handlers.on_peer`: liveliness news is ignored."""
+
+
 @dataclass
 class Handlers:
+    """The callbacks a transport delivers to (all on the event loop's thread)."""
+
     on_message: MessageHandler
-    on_peer: PeerHandler = lambda peer, alive: None
+    on_peer: PeerHandler = _ignore_peer
     on_query: QueryHandler | None = None
 
 
@@ -76,13 +102,17 @@ class Transport(Protocol):
     node_id: str
     stats: TransportStats
 
-    def open(self, loop: asyncio.AbstractEventLoop, handlers: Handlers) -> None: ...
+    def open(self, loop: asyncio.AbstractEventLoop, handlers: Handlers) -> None:
+        """Start delivering messages, peer changes and queries to ``handlers`` on ``loop``."""
 
-    def send(self, to: str | None, data: bytes) -> None: ...
+    def send(self, to: str | None, data: bytes) -> None:
+        """Send ``data`` to peer ``to`` (``None``: every other roster peer); best effort, never blocks."""
 
-    async def query(self, kind: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]: ...
+    async def query(self, kind: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+        """Ask every reachable node's ``kind`` queryable; the replies that arrive within ``timeout``."""
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Stop delivering and release the transport's resources."""
 
 
 # ----------------------------------------------------------------------------------------------- Zenoh
@@ -190,7 +220,7 @@ class ZenohTransport:
         try:
             self._handlers.on_query(kind, self.keys.last_chunk(key), payload, responder)
         except Exception:
-            log.exception("query %s on %s failed", kind, key)
+            _log.exception("query %s on %s failed", kind, key)
             responder.finish()
 
     # Interface.
@@ -223,6 +253,7 @@ class ZenohTransport:
         self._token = session.liveliness().declare_token(keys.alive(self.node_id))
 
     def send(self, to: str | None, data: bytes) -> None:
+        """Publish ``data`` on ``to``'s directed key (``None``: on this node's broadcast key)."""
         if to == self.node_id:
             return
         publisher = self._publishers.get(to)
@@ -304,16 +335,18 @@ def open_client_session(settings: SessionSettings) -> zenoh.Session:
 
 
 def query_blocking(session: zenoh.Session, selector: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+    """Query ``selector`` and wait (at most ``timeout`` seconds) for the replies (raw payloads)."""
     return _collect(session, selector, payload, timeout)
 
 
 def decode_json_replies(replies: list[bytes]) -> list[dict]:
+    """The JSON objects among ``replies`` (a reply holding a list contributes its objects); others are dropped."""
     out = []
     for raw in replies:
         try:
             value = json.loads(raw)
         except (ValueError, UnicodeDecodeError):
-            log.warning("dropped a reply that is not JSON (%d bytes)", len(raw))
+            _log.warning("dropped a reply that is not JSON (%d bytes)", len(raw))
             continue
         if isinstance(value, dict):
             out.append(value)
@@ -334,12 +367,15 @@ class InMemoryHub:
     blocked: set[frozenset[str]] = field(default_factory=set)
 
     def reachable(self, a: str, b: str) -> bool:
+        """Whether ``a`` and ``b`` can exchange messages now."""
         return frozenset((a, b)) not in self.blocked
 
     def partition(self, *groups: Sequence[str]) -> None:
+        """Block every pair of members in different ``groups``."""
         self.blocked = {frozenset((a, b)) for i, g in enumerate(groups) for h in groups[i + 1 :] for a in g for b in h}
 
     def heal(self) -> None:
+        """End every partition."""
         self.blocked.clear()
 
 
@@ -353,6 +389,7 @@ class InMemoryTransport:
         self.handlers: Handlers | None = None
 
     def open(self, loop: asyncio.AbstractEventLoop, handlers: Handlers) -> None:
+        """Join the hub; every member already there and this one see each other come alive."""
         self._loop, self.handlers = loop, handlers
         for other in self.hub.members.values():
             if other.handlers is not None:
@@ -361,6 +398,7 @@ class InMemoryTransport:
         self.hub.members[self.node_id] = self
 
     def send(self, to: str | None, data: bytes) -> None:
+        """Deliver ``data`` to ``to`` (``None``: every other roster member) on the loop, if reachable."""
         targets = [p for p in self.roster if p != self.node_id] if to is None else [to]
         for target in targets:
             self.stats.sent += 1
@@ -377,6 +415,7 @@ class InMemoryTransport:
             self.handlers.on_message(data, sender)
 
     async def query(self, kind: str, payload: bytes = b"", timeout: float = 2.0) -> list[bytes]:
+        """Ask every reachable member's query handler; the replies given within ``timeout``."""
         loop = asyncio.get_running_loop()
         replies: list[bytes] = []
         pending: list[asyncio.Future[None]] = []
@@ -393,6 +432,7 @@ class InMemoryTransport:
         return replies
 
     def close(self) -> None:
+        """Leave the hub; the others see this node's liveliness vanish."""
         if self.handlers is None:
             return
         self.handlers = None

@@ -21,6 +21,18 @@ import zenoh
 
 from minifab.protocol.errors import ProtocolError
 
+__all__ = [
+    "ENDPOINT",
+    "EndpointError",
+    "SessionSettings",
+    "build_config",
+    "check_endpoint",
+    "free_ports",
+    "loopback_endpoint",
+    "loopback_mesh",
+    "parse_endpoints",
+]
+
 ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/\S+$")
 
 
@@ -29,6 +41,7 @@ class EndpointError(ProtocolError):
 
 
 def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
+    """``endpoint`` if it looks like ``PROTOCOL/ADDRESS`` Zenoh accepts; `EndpointError` otherwise."""
     if not ENDPOINT.match(endpoint):
         raise EndpointError(
             f"{where} {endpoint!r}: must look like PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447 "
@@ -90,6 +103,7 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
 
 
 def loopback_endpoint(port: int) -> str:
+    """The TCP endpoint of ``port`` on 127.0.0.1."""
     return f"tcp/127.0.0.1:{port}"
 
 

@@ -72,7 +72,7 @@ def single_courier_us_per_step(steps: int, repeat: int, seed: int = 0) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     figures = {"single": single_courier_us_per_step(args.steps, args.repeat)}
-    from minifab.control.batch import batch_throughput  # batched couriers (docs/plant.md)
+    from minifab.control.batch_sim import batch_throughput
 
     figures["batched"] = batch_throughput(certify(BOX, (0.0, 0.0, 0.0)), couriers=1000, steps=2000)
     s = figures["single"]

@@ -4,7 +4,7 @@ For each fleet size N (1, 2, 4, 8, 16) the virtual-time fleet simulation runs N 
 missions; the bound is the sum of each courier's throughput when it runs *alone* from the same start place with the
 same mission seed. Sizes the layout cannot seat (every courier holds its start area; conflicting areas exclude each
 other) are reported as such. The real-time figure of issue 6 ("the largest number of agents this machine runs in real
-time with under 1 % control-loop overruns") comes from `REALTIME_BENCH`, a hook the real-time agent registers.
+time with under 1 % control-loop overruns") comes from `minifab.agents.runtime.realtime_capacity`.
 """
 
 from __future__ import annotations
@@ -13,19 +13,16 @@ import argparse
 import json
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.fleet_sim import FleetConfig, FleetSim
-from minifab.agents.layout import bundled_layout, load_layout
-from minifab.agents.layout_gen import grid_toml
-from minifab.agents.missions import RandomMissions, start_places
+from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.agents.planning.missions import RandomMissions, start_places
+from minifab.agents.runtime.realtime_capacity import realtime_bench
+from minifab.layouts.generators import grid_toml
+from minifab.layouts.loader import bundled_layout, load_layout
 
 SIZES = (1, 2, 4, 8, 16)
-#: Set by the real-time agent module: ``REALTIME_BENCH(layout_path) -> dict`` with at least ``max_agents`` and
-#: ``overrun_fraction``; `run` adds its result under ``"realtime"``.
-REALTIME_BENCH: Callable[[Path], dict] | None = None
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -80,7 +77,7 @@ class _Renamed:
 
 
 def _grid_layout(spec: str, folder: Path):
-    """A generated checkerboard grid (`layout_gen.grid_toml`) written to ``folder`` and loaded."""
+    """A generated checkerboard grid (`layouts.generators.grid_toml`) written to ``folder`` and loaded."""
     rows, sep, cols = spec.lower().partition("x")
     if not sep or not rows.isdigit() or not cols.isdigit() or int(rows) * int(cols) < 2:
         raise InputError(f"bench fleet: --grid {spec!r}: expected ROWSxCOLS with at least two cells, e.g. 8x8")
@@ -116,10 +113,7 @@ def _run(args: argparse.Namespace, layout) -> int:
               f"{row['deadlocks_detected']}, longest wait {row['longest_wait_s']} s, violations {row['violations']}, "
               f"wall {row['wall_seconds']} s, cache hit rate {row['cache_hit_rate']}")
     result: dict = {"layout": str(layout.path), "virtual_time": rows}
-    if REALTIME_BENCH is not None:
-        result["realtime"] = REALTIME_BENCH(Path(layout.path))
-    else:
-        print("real time: not measured here (the real-time agent registers minifab.agents.bench.fleet.REALTIME_BENCH)")
+    result["realtime"] = realtime_bench(Path(layout.path))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -9,9 +9,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from minifab.agents.layout import bundled_layout, load_layout
-from minifab.agents.route_sim import DEFAULT_CONTROL_PERIOD, simulate_route
-from minifab.agents.routing import shortest_route
+from minifab.agents.planning.route_sim import DEFAULT_CONTROL_PERIOD, simulate_route
+from minifab.agents.planning.routing import shortest_route
+from minifab.layouts.loader import bundled_layout, load_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -6,13 +6,16 @@ import argparse
 import math
 from pathlib import Path
 
-from minifab.agents.agent import DEFAULT_PLANT, PLANTS, AgentSettings, default_paths, roster_of, run_agent
 from minifab.agents.errors import InputError
+from minifab.agents.runtime.agent import DEFAULT_PLANT, PLANTS, AgentSettings, default_paths, roster_of, run_agent
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
 
+__all__ = ["register", "run", "settings_from"]
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``minifab agent``."""
     parser = subparsers.add_parser("agent", help="run one courier agent (Zenoh peer, protocol node, 1 kHz loop)")
     parser.add_argument("--layout", required=True, metavar="FILE", help="layout TOML file")
     parser.add_argument("--id", required=True, dest="courier", help="this courier's id, e.g. C1")
@@ -50,7 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def settings_from(args: argparse.Namespace) -> AgentSettings:
+    """The agent's settings from its checked arguments (InputError naming the option otherwise)."""
     courier = check_name(args.courier, "--id")
     factory = check_name(args.factory, "--factory")
     layout = Path(args.layout)
@@ -66,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     missions = None
     if args.missions is not None:
         missions = tuple(s.strip() for s in args.missions.split(",") if s.strip())
-    settings = AgentSettings(
+    return AgentSettings(
         layout=layout, courier=courier, roster=roster_of(args.roster, courier), start=args.start, db=db,
         record=record, factory=factory,
         session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast),
@@ -74,4 +78,8 @@ def run(args: argparse.Namespace) -> int:
         stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go, plant=args.plant,
         plant_seed=args.plant_seed,
     )
-    return run_agent(settings)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run one courier agent until it is stopped."""
+    return run_agent(settings_from(args))

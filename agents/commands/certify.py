@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from minifab.agents.errors import InputError
-from minifab.agents.scenario import load_scenario
 from minifab.control.certify import certify
 from minifab.control.errors import ControlError
+from minifab.layouts.scenario import load_scenario
 
 #: Couriers per batched run (larger sample counts run in chunks).
 CHUNK = 2000
@@ -39,7 +39,7 @@ def _certificate(scenario):
     try:
         if scenario.plant is None:
             return certify(scenario.domain, scenario.goal, scenario.params), None
-        from minifab.control.plant import certify_for_plant
+        from minifab.control.robustness import certify_for_plant
 
         pc = certify_for_plant(scenario.domain, scenario.goal, scenario.params, scenario.plant,
                                scenario.control_period)
@@ -50,7 +50,8 @@ def _certificate(scenario):
 
 def monte_carlo(certificate, samples: int, seed: int, duration: float, dt: float, domain=None) -> dict:
     """Violations and settle times over `samples` random savable starts (batched, chunks of CHUNK couriers)."""
-    from minifab.control.batch import MODE_NAMES, BatchController, sample_savable_starts, simulate_batch
+    from minifab.control.batch import MODE_NAMES, BatchController
+    from minifab.control.batch_sim import sample_savable_starts, simulate_batch
 
     rng = np.random.default_rng(seed)
     x, v, codes = sample_savable_starts(BatchController(certificate, 1), samples, rng)

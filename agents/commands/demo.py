@@ -15,11 +15,11 @@ import shutil
 import sys
 from pathlib import Path
 
-from minifab.agents.commands.audit import print_summary
-from minifab.agents.commands.run import add_plant_options
 from minifab.agents.errors import InputError
-from minifab.agents.launcher import DEFAULT_REALTIME, FleetSpec, run_fleet
-from minifab.agents.layout import bundled_layout
+from minifab.agents.monitor.report import print_summary
+from minifab.agents.options import add_plant_options
+from minifab.agents.runtime.launcher import DEFAULT_REALTIME, FleetSpec, run_fleet
+from minifab.layouts.loader import bundled_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -38,9 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def paper_page(out: Path) -> None:
     """The paper's Figure 3 cases (the provisional demo): a summary and three plots."""
-    from minifab.agents.figures.paper import FIGURE3_RUNS, figure3_traces
-    from minifab.agents.plots import plot_run
-    from minifab.agents.sim_report import run_report
+    from minifab.agents.viz.figures.paper import FIGURE3_RUNS, figure3_traces
+    from minifab.agents.viz.plots import plot_run
+    from minifab.control.report import run_report
 
     out.mkdir(parents=True, exist_ok=True)
     certificate, traces = figure3_traces()
@@ -59,8 +59,8 @@ def paper_page(out: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.duration > 0 or args.couriers < 1:
         raise InputError("demo: --duration must be positive and --couriers at least 1")
-    from minifab.agents.commands.replay import sample, write_animation, write_path_plot
-    from minifab.agents.monitor import load_audit_layout
+    from minifab.agents.monitor.auditor import load_audit_layout
+    from minifab.agents.viz.replay import sample, write_animation, write_path_plot
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

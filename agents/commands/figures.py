@@ -1,4 +1,4 @@
-"""`minifab figures --out DIR`: regenerate every figure (PNG) from the modules in `minifab.agents.figures`."""
+"""`minifab figures --out DIR`: regenerate every figure (PNG) from the modules in `minifab.agents.viz.figures`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import importlib
 import pkgutil
 from pathlib import Path
 
-from minifab.agents import figures
+from minifab.agents.viz import figures
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from minifab.agents.layout import load_layout
+from minifab.layouts.loader import load_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def run_check(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    from minifab.agents.layout_plot import plot_layout
+    from minifab.agents.viz.layouts import plot_layout
 
     layout = load_layout(args.file)
     path = plot_layout(layout, args.out)
@@ -53,7 +53,7 @@ def run_grid(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from minifab.agents.errors import InputError
-    from minifab.agents.layout_gen import grid_toml
+    from minifab.layouts.generators import grid_toml
 
     try:
         text = grid_toml(args.rows, args.cols, cell=args.cell, overlap=args.overlap, dwell=args.dwell)

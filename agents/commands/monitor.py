@@ -12,10 +12,11 @@ import asyncio
 import contextlib
 import signal
 
-from minifab.agents.commands.audit import add_check_options, print_summary, settings_from, write_summary
 from minifab.agents.errors import InputError
-from minifab.agents.monitor import AuditGeometry, Auditor, load_audit_layout
-from minifab.agents.monitor_live import DEFAULT_REORDER_WINDOW, LiveMonitor, monitor_settings
+from minifab.agents.monitor.auditor import AuditGeometry, Auditor, load_audit_layout
+from minifab.agents.monitor.live import DEFAULT_REORDER_WINDOW, LiveMonitor, monitor_settings
+from minifab.agents.monitor.report import print_summary, write_summary
+from minifab.agents.options import add_check_options, settings_from
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import parse_endpoints
 

@@ -14,8 +14,9 @@ import json
 import logging
 import sys
 
-from minifab.agents.commands.reservations import add_session_options, collect, session_settings
 from minifab.agents.errors import InputError
+from minifab.agents.monitor.reservations import collect
+from minifab.agents.options import add_session_options, session_settings
 from minifab.protocol.keys import KeyNameError, check_name
 from minifab.protocol.transport import decode_json_replies, open_client_session, query_blocking
 

@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from typing import Any
 
-from minifab.agents.errors import InputError
-from minifab.protocol.keys import FactoryKeys, KeyNameError
-from minifab.protocol.transport import decode_json_replies, open_client_session, query_blocking
-from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
+from minifab.agents.monitor.reservations import collect
+from minifab.agents.options import add_session_options, session_settings
+from minifab.protocol.transport import open_client_session
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,55 +23,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_session_options(parser)
     parser.add_argument("--json", action="store_true", help="print the snapshots as JSON")
     parser.set_defaults(func=run)
-
-
-def add_session_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--factory", required=True)
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
-    parser.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the agents' answers")
-
-
-def session_settings(args: argparse.Namespace) -> tuple[FactoryKeys, SessionSettings]:
-    try:
-        keys = FactoryKeys(args.factory)
-    except KeyNameError as error:
-        raise InputError(f"--factory: {error}") from None
-    connect = parse_endpoints(args.connect, "--connect")
-    if args.timeout <= 0:
-        raise InputError(f"--timeout {args.timeout}: must be positive")
-    return keys, SessionSettings(connect=connect, multicast_scouting=not connect)
-
-
-def live_agents(session: Any, keys: FactoryKeys, timeout: float) -> set[str]:
-    """Agents whose liveliness token is present now."""
-    names = set()
-    for reply in session.liveliness().get(keys.alive_all(), timeout=timeout):
-        if reply.ok is not None:
-            node = keys.node_of_alive(str(reply.ok.key_expr))
-            if node:
-                names.add(node)
-    return names
-
-
-def collect(session: Any, keys: FactoryKeys, timeout: float) -> tuple[set[str], dict[str, dict[str, Any]]]:
-    """(live agents, snapshot per agent), retrying until every live agent answered or ``timeout`` passed."""
-    deadline = time.monotonic() + timeout
-    snapshots: dict[str, dict[str, Any]] = {}
-    alive: set[str] = set()
-    while True:
-        step = max(0.2, min(1.0, deadline - time.monotonic()))
-        alive |= live_agents(session, keys, step)
-        replies = query_blocking(session, keys.fleet_all(), timeout=step + 0.5)
-        replies += query_blocking(session, keys.reservations_all(), timeout=step)
-        for snap in decode_json_replies(replies):
-            if isinstance(snap.get("node"), str):
-                snapshots[snap["node"]] = snap
-        # Alive: tokens this session sees, every agent that answered, and the live peers they report.
-        alive |= set(snapshots)
-        for snap in snapshots.values():
-            alive |= {p for p in snap.get("alive_peers", []) if isinstance(p, str)}
-        if (alive and alive <= set(snapshots)) or time.monotonic() >= deadline:
-            return alive, snapshots
 
 
 def _areas_text(entries: list[dict[str, Any]]) -> str:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from minifab.agents.layout import load_layout
-from minifab.agents.routing import routes, shortest_route
+from minifab.agents.planning.routing import routes, shortest_route
+from minifab.layouts.loader import load_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -14,46 +14,10 @@ import sys
 import threading
 from pathlib import Path
 
-from minifab.agents.agent import DEFAULT_PLANT, PLANTS
-from minifab.agents.commands.audit import print_summary
-from minifab.agents.commands.simulate_fleet import resolve_layout
 from minifab.agents.errors import InputError
-from minifab.agents.launcher import DEFAULT_REALTIME, FleetSpec, run_fleet
-
-
-def add_fleet_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--factory", default="", help="factory name (default: a fresh one per run)")
-    parser.add_argument("--workdir", metavar="DIR", help="folder for the agents' databases, recordings and logs "
-                        "(default: a new temporary folder)")
-    parser.add_argument("--host", default="127.0.0.1", help="address the processes listen on (default loopback)")
-    parser.add_argument("--base-port", type=int, metavar="P",
-                        help="ports P, P+1, ... (couriers, then the monitor); default: free ports")
-    parser.add_argument("--realtime", type=int, default=DEFAULT_REALTIME, metavar="PRIO",
-                        help="SCHED_FIFO priority of the agents' control threads (default %(default)d; 0: normal "
-                             "scheduling; without CAP_SYS_NICE the agents fall back to normal scheduling)")
-    add_plant_options(parser)
-
-
-def add_plant_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--plant", choices=PLANTS, default=DEFAULT_PLANT,
-                        help="the agents' simulated plant: 'planar' (planar-motor model, controllers certified on "
-                             "domains shrunk by its margin) or 'ideal' (ẍ = u); default %(default)s")
-    parser.add_argument("--plant-seed", type=int, default=0, metavar="K", help="seed of the planar plant's noise")
-
-
-def spec_from(args: argparse.Namespace, *, seed: int | None) -> FleetSpec:
-    if args.couriers < 1:
-        raise InputError(f"--couriers {args.couriers}: must be at least 1")
-    if not 0 <= args.realtime <= 99:
-        raise InputError(f"--realtime {args.realtime}: must be a SCHED_FIFO priority 1-99 (0: off)")
-    ports = None
-    if args.base_port is not None:
-        if not 1024 <= args.base_port <= 65535 - args.couriers - 1:
-            raise InputError(f"--base-port {args.base_port}: must leave {args.couriers + 1} ports below 65536")
-        ports = list(range(args.base_port, args.base_port + args.couriers + 1))
-    return FleetSpec(layout=resolve_layout(args.layout), couriers=args.couriers, factory=args.factory,
-                     workdir=Path(args.workdir) if args.workdir else None, seed=seed, host=args.host, ports=ports,
-                     realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed)
+from minifab.agents.monitor.report import print_summary
+from minifab.agents.options import add_fleet_options, spec_from
+from minifab.agents.runtime.launcher import run_fleet
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -8,12 +8,12 @@ import sys
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.scenario import load_scenario
-from minifab.agents.sim_report import run_report
 from minifab.control.certify import certify
 from minifab.control.errors import ControlError
 from minifab.control.hybrid import HybridController
+from minifab.control.report import run_report
 from minifab.control.simulate import simulate
+from minifab.layouts.scenario import load_scenario
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def simulate_scenario(scenario):
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if scenario.plant is not None:  # the planar-motor plant (docs/plant.md)
-        from minifab.agents.plant_table import simulate_plant_scenario
+        from minifab.layouts.plant_table import simulate_plant_scenario
 
         certificate, trace, extra = simulate_plant_scenario(scenario)
         report = {**run_report(trace, certificate, domain=scenario.domain), **extra}
@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     if args.plot:
-        from minifab.agents.plots import plot_run
+        from minifab.agents.viz.plots import plot_run
 
         plot_run(trace, certificate, args.plot, title=Path(args.scenario).name)
     settled = report["settled_at"]

@@ -7,9 +7,9 @@ import json
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.layout import load_layout
-from minifab.agents.route_sim import DEFAULT_CONTROL_PERIOD, route_report, simulate_route
-from minifab.agents.routing import shortest_route
+from minifab.agents.planning.route_sim import DEFAULT_CONTROL_PERIOD, route_report, simulate_route
+from minifab.agents.planning.routing import shortest_route
+from minifab.layouts.loader import load_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
     if args.plot:
-        from minifab.agents.layout_plot import plot_chain_run
+        from minifab.agents.viz.layouts import plot_chain_run
 
         plot_chain_run(
             layout, chain_run, route.areas, args.plot, title=f"{layout.name}: {route.source.id} → {route.target.id}"

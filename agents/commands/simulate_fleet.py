@@ -11,8 +11,8 @@ from pathlib import Path
 
 from minifab.agents import recording as rec
 from minifab.agents.errors import InputError
-from minifab.agents.fleet_sim import FleetConfig, FleetSim
-from minifab.agents.layout import bundled_layout, load_layout
+from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.layouts.loader import load_layout, resolve_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,16 +29,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="feed every 10 ms state to the monitor's Auditor (records) or check vectorised (fast)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.set_defaults(func=run)
-
-
-def resolve_layout(name: str) -> Path:
-    path = Path(name)
-    if path.exists() or path.suffix == ".toml":
-        return path
-    bundled = bundled_layout(name)
-    if not bundled.exists():
-        raise InputError(f"{name}: no such layout file (and no bundled layout of that name)")
-    return bundled
 
 
 def run(args: argparse.Namespace) -> int:

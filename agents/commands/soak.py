@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.protocol.simnet import SCENARIOS, run_seed, scenario_for, uncontended_messages
+from minifab.protocol.soak import SCENARIOS, run_seed, scenario_for, uncontended_messages
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -18,9 +18,9 @@ import threading
 import time
 from pathlib import Path
 
-from minifab.agents.commands.audit import print_summary
-from minifab.agents.commands.run import add_fleet_options, spec_from
-from minifab.agents.launcher import Fleet, ordered_summary
+from minifab.agents.monitor.report import print_summary
+from minifab.agents.options import add_fleet_options, spec_from
+from minifab.agents.runtime.launcher import Fleet, ordered_summary
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

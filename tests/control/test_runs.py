@@ -3,7 +3,7 @@
 import numpy as np
 from hypothesis import assume, given, settings
 
-from minifab.agents.figures.paper import BOX, FIGURE3_RUNS, GOAL
+from minifab.agents.viz.figures.paper import BOX, FIGURE3_RUNS, GOAL
 from minifab.control.certify import certify
 from minifab.control.errors import CertificationError
 from minifab.control.hybrid import HybridController

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.messages import Message, decode
-from minifab.protocol.node import NodeConfig, Output, ReservationNode, Send
+from minifab.protocol.node import ReservationNode
+from minifab.protocol.outputs import Output, Send
 from minifab.protocol.store import MemoryStore
 
 

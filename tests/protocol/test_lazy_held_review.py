@@ -1,7 +1,7 @@
 """Review of ``NodeConfig(lazy_held=True)`` (docs/protocol.md "Lazy held"): adversarial, deterministic tests.
 
 Hand-driven clusters (the ``manual`` fixture: we pick which message is delivered when, drop, crash and boot) and
-seeded simulations (`protocol.simnet.run_seed`) with lazy held. Passing tests document properties that hold; the
+seeded simulations (`protocol.soak.run_seed`) with lazy held. Passing tests document properties that hold; the
 tests named after a bug are violations this review found, fixed since (their docstrings give the event sequence).
 """
 
@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import pytest
 
+from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.messages import Queued, encode
-from minifab.protocol.node import Granted, NodeConfig, Refused
-from minifab.protocol.simnet import NetConfig, ScenarioConfig, WorkloadConfig, run_seed
+from minifab.protocol.outputs import Granted, Refused
+from minifab.protocol.simnet import NetConfig
+from minifab.protocol.soak import ScenarioConfig, WorkloadConfig, run_seed
 
 X = ConflictRelation(["x", "y"])  # two independent areas
 AB = ConflictRelation(["A", "B", "C"], [("A", "B")])

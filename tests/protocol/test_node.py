@@ -2,18 +2,12 @@ from __future__ import annotations
 
 import pytest
 
+from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.errors import ProtocolError
 from minifab.protocol.messages import Grant, Inquire, Relinquish, Request, decode, encode
-from minifab.protocol.node import (
-    Deadlock,
-    Granted,
-    NodeConfig,
-    Refused,
-    Released,
-    ReservationNode,
-    Send,
-)
+from minifab.protocol.node import ReservationNode
+from minifab.protocol.outputs import Deadlock, Granted, Refused, Released, Send
 from minifab.protocol.store import MemoryStore
 
 RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
@@ -574,7 +568,7 @@ def test_retransmission_timeout_adapts_to_the_round_trip(manual) -> None:
     cluster.tick_all(0.19)
     assert cluster.wire == []  # no early retransmission under a slow round trip
     fixed = ReservationNode("q", ["q"], RELATION, MemoryStore(), NodeConfig(adaptive_retransmit=False))
-    assert fixed._rto() == NodeConfig().retransmit_after
+    assert fixed.snapshot()["retransmit_timeout_s"] == NodeConfig().retransmit_after
 
 
 def test_request_lost_before_persisting_is_released_at_restart(manual) -> None:

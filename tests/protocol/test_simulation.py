@@ -7,10 +7,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from minifab.protocol import simnet
+from minifab.protocol import simnet, soak
+from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
-from minifab.protocol.node import ReservationNode
-from minifab.protocol.simnet import SCENARIOS, run_seed, scenario_for, uncontended_messages
+from minifab.protocol.context import Membership
+from minifab.protocol.soak import SCENARIOS, run_seed, scenario_for, uncontended_messages
 
 CHUNK = 100
 DEFAULT_SEEDS = 2000
@@ -69,13 +70,7 @@ def test_runs_are_deterministic() -> None:
 
 def test_checker_catches_a_broken_protocol(monkeypatch) -> None:
     """Sanity of the harness: a node that grants on a single vote must be caught violating safety."""
-    original = ReservationNode.__init__
-
-    def minority_quorum(self, *args, **kwargs):
-        original(self, *args, **kwargs)
-        self.quorum = 1
-
-    monkeypatch.setattr(ReservationNode, "__init__", minority_quorum)
+    monkeypatch.setattr(Membership, "quorum", property(lambda self: 1))
     results = [run_seed(seed, SCENARIOS["contended"]) for seed in range(5)]
     assert any(r.violations for r in results)
 
@@ -174,8 +169,6 @@ COMMITTEE_RELATION = ConflictRelation(["A", "B", "C"], [("A", "B")])
 @given(ACTIONS)
 def test_adversarial_schedules_never_break_safety_with_a_committee(manual, actions) -> None:
     """Same adversary, four couriers, committee {x, y, z}: w only requests."""
-    from minifab.protocol.node import NodeConfig
-
     cluster = manual(["w", "x", "y", "z"], COMMITTEE_RELATION, NodeConfig(voters=("x", "y", "z")))
 
     def non_voter_has_no_grants() -> None:
@@ -186,4 +179,4 @@ def test_adversarial_schedules_never_break_safety_with_a_committee(manual, actio
 
 
 def test_simnet_is_library_code() -> None:
-    assert simnet.Cluster and simnet.EventLoop and simnet.SimNetwork and simnet.RandomCourier
+    assert simnet.Cluster and simnet.EventLoop and simnet.SimNetwork and soak.RandomCourier

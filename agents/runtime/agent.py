@@ -1,0 +1,576 @@
+"""The courier agent process (`minifab agent`, docs/agents.md): one Zenoh session, the protocol node, the 1 kHz loop.
+
+Threads and what they own:
+
+* the **asyncio loop** (main thread): the Zenoh session (through `ZenohTransport`), the `ReservationNode` under a
+  `NodeRunner` (SQLite store), the recording writer and the telemetry publisher, the persister of the courier's
+  physical state, signals;
+* the **control thread** (`runtime.control_loop.ControlLoop`): the simulated plant and the `CourierBrain`, stepped
+  at 1 kHz.
+
+Plant (``--plant``): ``planar`` (default) simulates the planar-motor model of `minifab.control.plant` and runs
+controllers certified for it on shrunk domains (`layouts.plant.certify_layout_for_plant`, checked before anything is
+opened: a layout that cannot be certified is refused naming the area and condition); ``ideal`` simulates ẍ = u with
+the layout's own certificates.
+
+They meet in two non-blocking hand-offs: protocol outputs (`Granted`, `Refused`, `Released`, `Deadlock` with the
+node's occupancy) go into the loop's inbox, a `queue.SimpleQueue`; the brain's actions and records come back through
+``loop.call_soon_threadsafe``. The control thread never waits on the network, the disk or the asyncio loop.
+
+Every record is written to the agent's own JSON Lines file (authoritative) and published, as the same line, on
+``minifab/<factory>/telemetry/<courier>``. t is the run's shared clock (`RunClock(--t0)`).
+
+Restart: if the courier's persisted physical state exists (`runtime.pose_store`), the agent writes a ``restart``
+record and a ``grant`` per area its node still holds (from SQLite), puts the courier at rest where its drive's safety
+stop brought it, and lets the brain resume the mission in progress.
+
+The loop's tasks (start-up, the stdin watcher, the persister, the stats printer, the waiters of requests) run in one
+`asyncio.TaskGroup`: a task that fails cancels the others and ends the agent with that task's error (an
+`InputError`: one line, exit status 2; anything else: a traceback, exit status 1).
+
+Shutdown (SIGINT, SIGTERM, or EOF on stdin with ``--stop-on-eof``): stop the control thread, persist the state,
+write the final counters, then close the Zenoh session from the loop (never inside a callback).
+
+Standard output carries one JSON line per life-cycle event (``ready``, ``mesh``, ``started``, ``mission``, ``idle``,
+``bye``) so launchers and tests can wait on them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import gc
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import time
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from minifab.agents import recording as rec
+from minifab.agents.brain.actions import BrainOutput, ReleaseAreas, RequestAreas, WithdrawRequest
+from minifab.agents.brain.brain import CourierBrain
+from minifab.agents.brain.occupancy import Occupancy, occupancy_from_snapshot, occupancy_from_view
+from minifab.agents.brain.plant import plant_courier_brain
+from minifab.agents.errors import InputError
+from minifab.agents.planning.missions import RandomMissions, ScriptedMissions
+from minifab.agents.runtime.control_loop import ControlLoop, IdealPlant, PlanarPlant
+from minifab.agents.runtime.pose_store import PhysicalState, load_state, save_state, state_path
+from minifab.layouts.conflicts import conflict_relation
+from minifab.layouts.loader import load_layout
+from minifab.layouts.model import Layout
+from minifab.layouts.plant import PlantLayout, certify_layout_for_plant
+from minifab.protocol.keys import FactoryKeys, check_name
+from minifab.protocol.node import ReservationNode
+from minifab.protocol.outputs import Deadlock, Granted, Refused, Released
+from minifab.protocol.runner import NodeRunner, PeerChange, to_jsonable
+from minifab.protocol.store import SqliteStore
+from minifab.protocol.transport import ZenohTransport
+from minifab.protocol.zenoh_config import SessionSettings
+
+__all__ = ["DEFAULT_PLANT", "PERSIST_PERIOD", "PLANTS", "REALTIME_NICE", "SWITCH_INTERVAL", "Agent", "AgentSettings",
+           "CountingMissions", "agent_command", "default_paths", "emit", "first_error", "mission_source",
+           "parse_start", "roster_of", "run_agent", "wall_epoch"]
+
+log = logging.getLogger("minifab.agents.runtime.agent")
+
+#: Seconds between two periodic writes of the courier's physical state (it is also written before every release).
+PERSIST_PERIOD = 0.05
+#: Nice value of an agent process run with --realtime (its control thread is SCHED_FIFO).
+REALTIME_NICE = -10
+#: GIL switch interval of an agent process (s): the control thread gets the GIL back within this.
+SWITCH_INTERVAL = 0.0005
+#: The simulated plants of ``--plant``: the planar-motor model (certified on shrunk domains) or ẍ = u.
+PLANTS = ("planar", "ideal")
+DEFAULT_PLANT = "planar"
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """Everything one agent process is told (`minifab agent`'s options; built by `commands.agent`)."""
+
+    layout: Path
+    courier: str
+    roster: tuple[str, ...]
+    start: str | None
+    db: Path
+    record: Path
+    factory: str = "minifab"
+    session: SessionSettings = field(default_factory=SessionSettings)
+    t0: float | None = None
+    missions: tuple[str, ...] | None = None  # scripted stations; None: random (seed) or none
+    seed: int | None = None
+    dt: float = 1e-3
+    stop_on_eof: bool = False
+    stats_every: float = 0.0  # s between "stats" lines on stdout (0: none)
+    realtime: int = 0  # SCHED_FIFO priority of the control thread (0: normal scheduling)
+    wait_go: bool = False  # first start: after holding the start area, wait for a "go" line on stdin
+    plant: str = DEFAULT_PLANT  # "planar" or "ideal" (`PLANTS`)
+    plant_seed: int = 0  # the planar plant's noise stream (with the courier id and the incarnation)
+
+
+def emit(event: str, t: float, **fields: Any) -> None:
+    """One life-cycle line on stdout."""
+    sys.stdout.write(json.dumps({"event": event, "t": round(t, 6), **to_jsonable(fields)}) + "\n")
+    sys.stdout.flush()
+
+
+class CountingMissions:
+    """A mission source that counts the missions it hands out (persisted, so a restart does not repeat them)."""
+
+    def __init__(self, source: Any, counters: dict[str, int]) -> None:
+        self.source = source
+        self.counters = counters
+
+    def next(self, courier: str, here: str | None) -> str | None:
+        target = self.source.next(courier, here) if self.source is not None else None
+        if target is not None:
+            self.counters["missions_started"] += 1
+        return target
+
+
+def parse_start(layout: Layout, spec: str) -> tuple[str, tuple[float, float, float], str | None]:
+    """``--start``: a station id, or ``AREA@X,Y,THETA`` (a pose at rest in an area) → (area, pose, station)."""
+    if "@" in spec:
+        area, _, pose_text = spec.partition("@")
+        try:
+            pose = tuple(float(c) for c in pose_text.split(","))
+        except ValueError:
+            pose = ()
+        if len(pose) != 3:
+            raise InputError(f"--start {spec!r}: expected a station id or AREA@X,Y,THETA")
+        layout.area(area)  # InputError naming the layout if unknown
+        return area, pose, None  # type: ignore[return-value]
+    station = layout.station(spec)
+    return station.area, tuple(station.pose), station.id  # type: ignore[return-value]
+
+
+def mission_source(layout: Layout, settings: AgentSettings, persisted: PhysicalState | None) -> Any:
+    started = persisted.missions_started if persisted is not None else 0
+    if settings.missions is not None:
+        for station in settings.missions:
+            layout.station(station)
+        return ScriptedMissions({settings.courier: list(settings.missions)[started:]})
+    if settings.seed is not None:
+        lives = persisted.incarnation if persisted is not None else 0
+        return RandomMissions(layout, settings.seed if lives == 0 else settings.seed * 7919 + lives)
+    return None
+
+
+class Agent:
+    """One courier agent; `run` until stopped."""
+
+    def __init__(self, settings: AgentSettings) -> None:
+        self.settings = settings
+        self.id = check_name(settings.courier, "--id")
+        if self.id not in settings.roster:
+            raise InputError(f"--roster {','.join(settings.roster)}: must include this courier's --id {self.id!r}")
+        for name in settings.roster:
+            check_name(name, "--roster entry")
+        self.clock = rec.RunClock(settings.t0)
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop_event: asyncio.Event | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.control: ControlLoop | None = None
+        self.runner: NodeRunner | None = None
+        self.node: ReservationNode | None = None
+        self.writer: rec.RecordingWriter | None = None
+        self.publisher: Any = None
+        self.state_file = state_path(settings.db)
+        self.mesh = False
+        self.idle_reported = False
+        self.counters = {"missions_started": 0, "missions_done": 0}
+        self.telemetry_errors = 0
+        self.plant_layout: PlantLayout | None = None  # the layout certified for the planar plant (--plant planar)
+        self._tasks: set[asyncio.Task] = set()  # the running tasks of `_group` (cancelled on a clean stop)
+        self._group: asyncio.TaskGroup | None = None  # open while the agent runs (`run`)
+        self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`_refresh_occupancy`)
+        self._occupancy_view: object = None
+
+    # --- records ------------------------------------------------------------------------------------------
+    def record(self, record: rec.Record) -> None:
+        """Write to the agent's file (authoritative), then publish the same line (best effort)."""
+        data = self.writer.write(record)
+        if self.publisher is not None:
+            try:
+                self.publisher.put(data)
+            except Exception:
+                self.telemetry_errors += 1
+        if isinstance(record, rec.Mission) and record.event == "done":
+            emit("mission", record.t, courier=self.id, to=record.to, done=self.counters["missions_done"])
+
+    # --- protocol side (loop thread) ----------------------------------------------------------------------
+    def on_output(self, event: Any) -> None:
+        if isinstance(event, Granted | Refused | Released):
+            self.inbox.put((event, None))
+        elif isinstance(event, Deadlock):
+            self.inbox.put((event, occupancy_from_snapshot(self.node.snapshot(), self.id)))
+        elif isinstance(event, PeerChange):
+            complete = set(self.runner.alive_peers) >= set(self.settings.roster) - {self.id}
+            if complete and not self.mesh:
+                emit("mesh", self.clock.now(), courier=self.id, alive=sorted(self.runner.alive_peers))
+            self.mesh = complete
+
+    def post(self, kind: str, payload: Any) -> None:
+        """Called by the control thread: hand over to the loop, never block."""
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):
+            loop.call_soon_threadsafe(self._handle, kind, payload)
+
+    def _handle(self, kind: str, payload: Any) -> None:
+        if self.writer is None:  # shutting down
+            return
+        if kind == "records":
+            for record in payload:
+                self.record(record)
+        elif kind == "out":
+            out, _state = payload
+            self.execute(out)
+        elif kind == "phase":
+            if payload == "idle" and not self.idle_reported:
+                self.idle_reported = True
+                emit("idle", self.clock.now(), courier=self.id, missions_done=self.counters["missions_done"])
+        elif kind == "crashed" and self.stop_event is not None:
+            self.stop_event.set()
+
+    def execute(self, out: BrainOutput) -> None:
+        for record in out.records:  # a release record is written before the release is sent
+            self.record(record)
+        runner = self.runner
+        for action in out.actions:
+            if isinstance(action, RequestAreas):
+                areas = sorted(action.areas)
+                rid = runner.submit(areas)
+                self._spawn(runner.wait_for(rid, areas, None))  # drops the runner's future when answered
+            elif isinstance(action, ReleaseAreas):
+                self.persist()  # the courier is out of these areas: persist that before anybody may enter them
+                runner.release(sorted(action.areas))
+            elif isinstance(action, WithdrawRequest):
+                rid = action.request_id
+                pending = self.node.pending_requests()
+                if rid not in pending:
+                    rid = next((r for r, a in pending.items() if a == action.areas), None)
+                if rid is not None:
+                    runner.withdraw(rid)
+
+    def _spawn(self, coro: Any) -> None:
+        """Run the coroutine as a task of the agent's task group (its failure cancels the others and ends the
+        agent); once the group is closed (shutting down) the coroutine is dropped unstarted."""
+        group = self._group
+        if group is None:
+            coro.close()
+            return
+        task = group.create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    def loop_stats(self) -> dict[str, Any] | None:
+        control = self.control
+        if control is None:
+            return None
+        return {**control.stats.as_dict(), "scheduling": control.scheduling}
+
+    # --- physical state -----------------------------------------------------------------------------------
+    def persist(self) -> None:
+        control = self.control
+        state = control.physical_state() if control is not None else None
+        if state is not None:
+            try:
+                save_state(self.state_file, state)
+            except OSError as error:
+                log.error("%s: cannot persist the courier's state: %s", self.state_file, error)
+
+    async def persister(self) -> None:
+        while True:
+            await asyncio.sleep(PERSIST_PERIOD)  # a period, not synchronisation
+            self.persist()
+
+    async def stats_printer(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.stats_every)
+            emit("stats", self.clock.now(), courier=self.id, loop=self.loop_stats(),
+                 missions_done=self.counters["missions_done"])
+
+    # --- life cycle ---------------------------------------------------------------------------------------
+    def load_layout(self) -> Layout:
+        """The layout the brain runs on: the file's, or (``--plant planar``) that layout certified for the plant."""
+        settings = self.settings
+        if settings.plant not in PLANTS:
+            raise InputError(f"--plant {settings.plant!r}: must be one of {', '.join(PLANTS)}")
+        if settings.plant == "ideal":
+            return load_layout(settings.layout)
+        self.plant_layout = certify_layout_for_plant(load_layout(settings.layout, certify_goals=False),
+                                                     control_period=settings.dt)
+        return self.plant_layout.layout
+
+    def _make_plant(self, pose, incarnation: int) -> IdealPlant | PlanarPlant:
+        if self.plant_layout is None:
+            return IdealPlant(pose)
+        seed = zlib.crc32(f"{self.settings.plant_seed}:{self.id}:{incarnation}".encode())
+        return PlanarPlant(pose, dt=self.settings.dt, config=self.plant_layout.plant, seed=seed)
+
+    def _start_brain(self, layout: Layout, persisted: PhysicalState | None) -> tuple[CourierBrain, IdealPlant |
+                                                                                     PlanarPlant, BrainOutput, int]:
+        settings = self.settings
+        if persisted is not None:
+            self.counters.update(missions_started=persisted.missions_started, missions_done=persisted.missions_done)
+        missions = CountingMissions(mission_source(layout, settings, persisted), self.counters)
+        if self.plant_layout is not None:
+            brain = plant_courier_brain(self.plant_layout, self.id, missions)
+        else:
+            brain = CourierBrain(layout, self.id, missions, control_period=settings.dt)
+        t = self.clock.now()
+        held = self.node.held
+        if persisted is None:
+            area, pose, station = parse_start(layout, settings.start)
+            out = brain.start(t, pose, (0.0, 0.0, 0.0), held, station=station, area=area)
+            return brain, self._make_plant(pose, 1), out, 1
+        # Restart: the drive's safety stop brought the courier to rest at `persisted.rest`.
+        self.record(rec.Restart(t, self.id))
+        for area in sorted(held):
+            self.record(rec.grant(t, self.id, area))
+        out = brain.start(t, persisted.rest, (0.0, 0.0, 0.0), held, target=persisted.target,
+                          station=persisted.station, area=persisted.area)
+        incarnation = persisted.incarnation + 1
+        return brain, self._make_plant(persisted.rest, incarnation), out, incarnation
+
+    async def run(self) -> int:
+        settings = self.settings
+        self.loop = asyncio.get_running_loop()
+        self.stop_event = asyncio.Event()
+        self.go = asyncio.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self.loop.add_signal_handler(signum, self.stop_event.set)
+        layout = self.load_layout()
+        persisted = load_state(self.state_file)
+        if persisted is None:  # bad input is refused before anything is opened or written
+            if settings.start is None:
+                raise InputError(f"courier {self.id}: first start needs --start STATION (no persisted state at "
+                                 f"{self.state_file})")
+            parse_start(layout, settings.start)
+        mission_source(layout, settings, persisted)
+        conflicts = conflict_relation(layout)
+        try:
+            settings.db.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise InputError(f"--db {settings.db}: cannot create its folder: {error.strerror}") from None
+        store = SqliteStore(settings.db)
+        self.node = ReservationNode(self.id, settings.roster, conflicts, store)
+        transport = ZenohTransport(settings.factory, self.id, settings.roster, settings.session)
+        self.runner = NodeRunner(self.node, transport, on_output=self.on_output, after_step=self._refresh_occupancy)
+        header = rec.Header(layout=str(settings.layout), footprint=tuple(layout.courier.footprint),
+                            couriers=(self.id,), factory=settings.factory, epoch=self.clock.epoch, source=self.id)
+        self.writer = rec.RecordingWriter(settings.record, header)
+        await self.runner.start()
+        try:
+            self.publisher = transport.session.declare_publisher(
+                FactoryKeys(settings.factory).telemetry(self.id),
+                congestion_control=zenoh.CongestionControl.DROP,  # telemetry never blocks; the file is authoritative
+            )
+            emit("ready", self.clock.now(), courier=self.id, held=sorted(self.node.held), restart=persisted is not None)
+            async with asyncio.TaskGroup() as group:  # a failing task cancels the others and this body
+                self._group = group
+                if settings.stop_on_eof or settings.wait_go:
+                    self._spawn(self._watch_stdin())
+                self._spawn(self.boot(layout, persisted))
+                await self.stop_event.wait()
+                await self._stop_control()  # its last hand-offs may still start waiters in the group
+                self._group = None
+                for task in list(self._tasks):
+                    task.cancel()
+        except BaseExceptionGroup as failed:
+            raise first_error(failed) from None  # a boot error ends the agent (InputError: one line, exit 2)
+        finally:
+            self._group = None
+            await self.shutdown()
+        return 0
+
+    async def boot(self, layout: Layout, persisted: PhysicalState | None) -> None:
+        """Hold the start area before moving (first start), wait for ``go`` if asked, then run the loop."""
+        settings = self.settings
+        if persisted is None:
+            if settings.start is None:
+                raise InputError(f"courier {self.id}: first start needs --start STATION (no persisted state at "
+                                 f"{self.state_file})")
+            area, _, _ = parse_start(layout, settings.start)
+            await self.place(area)
+            emit("placed", self.clock.now(), courier=self.id, area=area)
+            if settings.wait_go:
+                await self.go.wait()
+        brain, plant, first, incarnation = self._start_brain(layout, persisted)
+        if self.node.is_voter:  # the brain reads what this voter knows of the others (as in the fleet simulation)
+            self._refresh_occupancy()
+            brain.occupancy_source = self._read_occupancy
+        self.control = ControlLoop(brain, plant, self.clock.now, self.post, dt=settings.dt, first=first,
+                                   counters=self.counters, inbox=self.inbox, incarnation=incarnation,
+                                   realtime=settings.realtime)
+        self.persist()
+        # Real time and the cyclic garbage collector: a full collection walks every object of the process (layouts,
+        # certificates, controllers: hundreds of thousands), stalling whichever thread triggered it for tens of ms.
+        # Freeze what start-up built (it lives as long as the process) so collections only walk newer objects.
+        gc.collect()
+        gc.freeze()
+        self.control.start()
+        emit("started", self.clock.now(), courier=self.id, area=brain.area, pose=list(plant.true_x),
+             held=sorted(brain.held), incarnation=incarnation, restart=persisted is not None, plant=settings.plant,
+             **({"plant_margin": self.plant_layout.summary()} if self.plant_layout is not None else {}))
+        self._spawn(self.persister())
+        if settings.stats_every > 0:
+            self._spawn(self.stats_printer())
+
+    # --- occupancy view for the brain (published by the loop thread, read by the control thread) --------------
+    def _refresh_occupancy(self) -> None:
+        """After every node step (`NodeRunner.after_step`): publish this voter's grants and queue if they changed
+        (advice for the brain's liveness rules: planning around others, make-way, hold-back, its own cycle checks;
+        safety never depends on it)."""
+        node = self.node
+        if node is None or not node.is_voter:
+            return
+        view = node.voter_view()
+        if view is not self._occupancy_view:
+            self._occupancy_view = view
+            self._occupancy = occupancy_from_view(view, self.id)  # one reference swap: atomic for the reader
+
+    def _read_occupancy(self) -> Occupancy:
+        """The brain's `occupancy_source` (control thread): the last published view, never the node itself."""
+        return self._occupancy
+
+    async def place(self, area: str) -> None:
+        """Acquire the start area (the courier stands in it) before the brain may plan any move."""
+        while area not in self.node.held:
+            self.record(rec.Request(self.clock.now(), self.id, area))
+            result = await self.runner.acquire([area])
+            if isinstance(result, Granted):
+                self.record(rec.grant(self.clock.now(), self.id, area))
+            else:
+                self.record(rec.Withdraw(self.clock.now(), self.id, area, str(getattr(result, "reason", result))))
+                await asyncio.sleep(0.5)  # back-off before asking again
+
+    async def _watch_stdin(self) -> None:
+        """``go`` lines open the start gate; EOF (the launcher died or closed our pipe) stops with --stop-on-eof."""
+        reader = asyncio.StreamReader()
+        await self.loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+        while line := await reader.readline():
+            if line.strip() == b"go":
+                self.go.set()
+        if self.settings.stop_on_eof:
+            self.stop_event.set()
+
+    async def _stop_control(self) -> None:
+        """Stop and join the control thread, then let its last hand-offs run (they are already queued)."""
+        control = self.control
+        if control is not None:
+            control.stop()
+            await asyncio.to_thread(control.join, 2.0)
+        await asyncio.sleep(0)
+
+    async def shutdown(self) -> None:
+        """After the task group: persist, write the final counters, close the session, the recording, the store."""
+        control = self.control
+        await self._stop_control()
+        t = self.clock.now()
+        if control is not None:
+            self.persist()
+            stats = control.stats
+            with contextlib.suppress(Exception):
+                self.record(rec.Overrun(t, self.id, stats.overruns, stats.periods))
+        writer, self.writer = self.writer, None
+        if self.publisher is not None:
+            with contextlib.suppress(Exception):
+                self.publisher.undeclare()
+            self.publisher = None
+        if self.runner is not None:
+            await self.runner.stop()  # closes the Zenoh session, from the loop, outside any callback
+        if writer is not None:
+            writer.close()
+        if self.node is not None:
+            with contextlib.suppress(Exception):
+                self.node.store.close()
+        emit("bye", t, courier=self.id, loop=self.loop_stats(),
+             missions_done=self.counters["missions_done"], telemetry_errors=self.telemetry_errors)
+
+
+def first_error(failed: BaseExceptionGroup) -> BaseException:
+    """The first error of a failed task group (the agent ends with it); any further ones are logged."""
+    leaves: list[BaseException] = []
+    pending: list[BaseException] = [failed]
+    while pending:
+        error = pending.pop(0)
+        if isinstance(error, BaseExceptionGroup):
+            pending[:0] = error.exceptions
+        else:
+            leaves.append(error)
+    for other in leaves[1:]:
+        log.error("another task failed too: %r", other)
+    return leaves[0]
+
+
+def run_agent(settings: AgentSettings) -> int:
+    """Run one agent process until it is stopped; its exit status."""
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    if settings.realtime > 0:
+        # Threads made from now on (Zenoh's, asyncio's) inherit a raised CFS priority, so a thread holding the
+        # GIL is not starved by other processes while the SCHED_FIFO control thread waits for it.
+        with contextlib.suppress(OSError, AttributeError):
+            os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)
+    return asyncio.run(Agent(settings).run())
+
+
+def roster_of(text: str | None, courier: str) -> tuple[str, ...]:
+    if not text:
+        return (courier,)
+    return tuple(n.strip() for n in text.split(",") if n.strip())
+
+
+def default_paths(factory: str, courier: str, db: str | None, record: str | None) -> tuple[Path, Path]:
+    base = Path("minifab-state") / factory
+    return (Path(db) if db else base / f"{courier}.db", Path(record) if record else base / f"{courier}.jsonl")
+
+
+def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start: str | None, *, factory: str,
+                  listen: Sequence[str], connect: Sequence[str], db: Path, record: Path, t0: float,
+                  missions: Sequence[str] | None = None, seed: int | None = None,
+                  stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
+                  wait_go: bool = False, plant: str | None = None, plant_seed: int = 0) -> list[str]:
+    """The command line of one agent process (used by the launcher and the tests)."""
+    cmd = [sys.executable, "-m", "minifab.agents", "agent", "--layout", str(layout), "--id", courier,
+           "--roster", ",".join(roster), "--factory", factory, "--db", str(db), "--record", str(record),
+           "--t0", repr(t0)]
+    if start is not None:
+        cmd += ["--start", start]
+    for endpoint in listen:
+        cmd += ["--listen", endpoint]
+    for endpoint in connect:
+        cmd += ["--connect", endpoint]
+    if missions is not None:
+        cmd += ["--missions", ",".join(missions)]
+    elif seed is not None:
+        cmd += ["--seed", str(seed)]
+    if stop_on_eof:
+        cmd.append("--stop-on-eof")
+    if stats_every > 0:
+        cmd += ["--stats-every", repr(stats_every)]
+    if realtime > 0:
+        cmd += ["--realtime", str(realtime)]
+    if wait_go:
+        cmd.append("--wait-go")
+    if plant is not None:
+        cmd += ["--plant", plant]
+    if plant_seed:
+        cmd += ["--plant-seed", str(plant_seed)]
+    return cmd
+
+
+def wall_epoch() -> float:
+    return time.time()

@@ -1,0 +1,80 @@
+"""50 couriers in virtual time on generated checkerboard grids (the bundled 4 × 4 grid seats at most 8: a held area
+blocks its ≤ 4 neighbours), with every courier a voter and with a committee of 5 voters (docs/fleet-sim.md, "Voter
+committee"). Density decides the waits: 50 couriers flow on a 24 × 24 grid (waits of seconds) but jam a 16 × 16 one
+(waits of minutes), so the long runs use the 24 × 24 grid. The one-hour run of issue 6 takes about a quarter of an
+hour and is opt-in (``MINIFAB_SLOW=1``); the suite runs the same configuration for 5 simulated minutes."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.layouts.generators import grid_toml
+from minifab.layouts.loader import load_layout
+
+slow = pytest.mark.skipif(not os.environ.get("MINIFAB_SLOW"), reason="one simulated hour of 50 couriers takes about "
+                          "15 min (docs/fleet-sim.md, \"Limits\"); set MINIFAB_SLOW=1")
+
+
+@pytest.fixture(scope="module")
+def big_grid(tmp_path_factory):
+    path = tmp_path_factory.mktemp("grid") / "grid-16x16.toml"
+    path.write_text(grid_toml(16, 16))
+    return load_layout(path)
+
+
+@pytest.fixture(scope="module")
+def wide_grid(tmp_path_factory):
+    path = tmp_path_factory.mktemp("grid") / "grid-24x24.toml"
+    path.write_text(grid_toml(24, 24))
+    return load_layout(path)
+
+
+def check(summary, seconds):
+    assert summary["collisions"] == 0
+    assert summary["area_violations"] == 0
+    assert summary["reservation_overlaps"] == 0
+    assert summary["checks"]["node_reservation_overlaps"] == 0
+    assert summary["longest_wait_s"] < summary["wait_bound_s"]
+    assert summary["brain"]["handovers"] > summary["couriers"]  # the fleet moves
+    print(f"50 couriers, {len(summary['voters'])} voters, {seconds:g} simulated s: {summary['missions_completed']} "
+          f"missions ({summary['throughput_per_min']} /min), longest wait {summary['longest_wait_s']} s, "
+          f"deadlocks {summary['deadlocks_detected']} ({summary['deadlocks_resolved']} resolved), "
+          f"wall {summary['wall_seconds']} s")
+
+
+def test_fifty_couriers_safe_and_moving(big_grid):
+    seconds = 8.0
+    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast")).run()
+    assert len(summary["voters"]) == 50
+    check(summary, seconds)
+
+
+def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid):
+    seconds = 30.0
+    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
+                                             voters=5)).run()
+    assert summary["voters"] == ["C1", "C11", "C21", "C31", "C41"]
+    check(summary, seconds)
+
+
+def test_fifty_couriers_five_minutes_on_a_wide_grid(wide_grid):
+    seconds = 300.0
+    summary = FleetSim(wide_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
+                                              voters=5)).run()
+    check(summary, seconds)
+    assert summary["missions_completed"] >= 4 * summary["couriers"]  # ≥ 4 missions per courier in 5 min
+    assert summary["deadlocks_resolved"] >= summary["deadlocks_detected"] - summary["couriers"]
+
+
+@slow
+def test_fifty_couriers_one_hour(wide_grid):
+    """Issue 6: 50 couriers, one simulated hour, committee of 5 voters, 24 × 24 grid (docs/fleet-sim.md, "Limits",
+    for the measured figures)."""
+    seconds = 3600.0
+    summary = FleetSim(wide_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
+                                              voters=5)).run()
+    check(summary, seconds)
+    assert summary["missions_completed"] >= 40 * summary["couriers"]  # ≥ 40 missions per courier and hour
