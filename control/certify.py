@@ -15,6 +15,12 @@ face and the point found. What it establishes (docs/control.md derives each boun
 - k > 2 max_j D_j, which makes 𝒩_v invariant under Φ_V (so the mode never returns from `v` to `vw`).
 - λ_w, a lower bound on the decay rate of ‖w‖ under Φ_V (Prop. 1), so that ∫‖w‖dt ≤ ‖w₀‖/λ_w ≤ b.
 - ρ + 2 √(max V) · max(ε_w, r_v) ≤ 1, so (3) holds on all of 𝒩_v ∪ 𝒩_w.
+
+`field = "fast"` certifies the first rung of the fast field's ladder (`minifab.control.fast_ladder`) on which (21)
+holds on a slab ≥ b₀/8, checked with the rigorous monotone bound of `minifab.control.inward`; its last rung, the
+linear field, satisfies (21) on every convex area, so the fast field certifies wherever the paper's does.
+`field = "auto"` certifies both families and keeps the one with the smaller `figure_of_merit`; the certificate
+records the family chosen (`params.field`, `as_dict()["field"]`), the request and the rung (`design`).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError
-from minifab.control.fast_ladder import fast_rungs, linear_field, settle_estimate
+from minifab.control.fast_ladder import fast_rungs, figure_of_merit, linear_field
 from minifab.control.field import design_field, make_field
 from minifab.control.inward import monotone_inward_infimum
 from minifab.control.params import DEFAULT_PARAMS, ControllerParams
@@ -387,6 +393,39 @@ def _fit_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float, speed:
     return best
 
 
+def _fit_rung_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float):
+    """`_fit_speed` for a fast-field rung: the same sound per-axis pair bound of `_sup_speed` on
+    `RUNG_EDGE_SAMPLES` points per edge, all edges in one evaluation, 30 bisection steps (scale to 10⁻⁹)."""
+    theta = _theta_extremes(domain, field.goal)
+    X = np.vstack([np.column_stack([pts, np.full(len(pts), theta)])
+                   for _, pts, _ in _edge_points(domain, RUNG_EDGE_SAMPLES)])
+    first = np.ones(len(X), dtype=bool)
+    first[RUNG_EDGE_SAMPLES - 1::RUNG_EDGE_SAMPLES] = False  # (k, k + 1) pairs within one edge only
+    first = first[:-1]
+
+    def sup(trial) -> tuple[float, tuple[float, ...]]:
+        v2 = V * trial.velocity(X) ** 2
+        pair = np.sqrt(np.sum(np.maximum(v2[1:], v2[:-1]), axis=1))[first]
+        i = int(np.argmax(np.sum(v2, axis=1)))
+        return float(pair.max()), tuple(float(c) for c in X[i])
+
+    speed, point = sup(field)
+    if speed <= margin:
+        return 1.0, field, speed, point
+    lo, hi, best = 0.0, 1.0, None
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        trial = field.scaled(mid)
+        s, p = sup(trial)
+        if s <= margin:
+            lo, best = mid, (mid, trial, s, p)
+        else:
+            hi = mid
+    if best is None:
+        raise CertificationError("(3)", f"no scale of V* brings sup ‖v̂‖_V below {margin:g} (found {speed:.3g})")
+    return best
+
+
 def _sup_euclidean_speed(domain: ConvexDomain, field) -> float:
     theta = _theta_extremes(domain, field.goal)
     lipschitz = float(field.max_abs_slope().max())
@@ -493,30 +532,41 @@ def _fast_ladder(domain: ConvexDomain, goal, params: ControllerParams, V: np.nda
                  speed: float, point):
     """The first rung of the fast field's ladder (control/fast_ladder.py) whose (21) holds on a slab, fitted to (3).
 
-    The designed field keeps its full-precision speed fit (its certificates are unchanged where it certified); the
-    braking rungs are fitted on `RUNG_EDGE_SAMPLES` per edge (an upper bound for any sampling); the linear rung meets
-    the margin by construction and always satisfies (21). A rung before the linear one is taken only if (21) holds
+    The designed field keeps its full-precision speed fit (its certificates are unchanged where it certified); every
+    other rung takes the scale of its allocation's base (fitted on `RUNG_EDGE_SAMPLES` per edge, an upper bound for
+    any sampling), which is at least as fast everywhere, and its own sup is recorded; the linear rung meets the
+    margin by construction and always satisfies (21). A rung before the linear one is taken only if (21) holds
     on a slab of at least b₀/2^(`RUNG_SLAB_HALVINGS` − 1): a field barely tangent to a face would leave the
     clearance rule (∫‖w‖ ≤ b) only a sliver of ε_w and r_v, which sampling then overruns.
     """
-    rungs = [("design", designed), *fast_rungs(designed, domain)]
-    for label, field in rungs:
+    # allocation base → (its fitted scale, the samples per edge of its bound); the scale also fits every rung
+    # derived from the base, and on the same samples the rung's bound is at most the base's
+    scales: dict = {}
+    for label, field, base in fast_rungs(designed, domain, params):
         if label == "design":
             fitted = _fit_speed(domain, field, V, margin, speed, point)
+            scales[base] = (fitted[0], EDGE_SAMPLES)
         else:
-            s, p = _sup_speed(domain, field, V, RUNG_EDGE_SAMPLES)
-            fitted = _fit_speed(domain, field, V, margin, s, p, RUNG_EDGE_SAMPLES)
+            if base not in scales:
+                scales[base] = (_fit_rung_speed(domain, base, V, margin)[0], RUNG_EDGE_SAMPLES)
+            scale = scales[base][0]
+            fitted = (scale, field.scaled(scale) if scale != 1.0 else field, None, None)
         slab, check = _fast_inward_slab(domain, fitted[1], goal, RUNG_SLAB_HALVINGS)
         if slab is not None:
+            if fitted[2] is None:  # the rung's own sup ‖v̂‖_V (≤ its base's), for the (3) check
+                fitted = (fitted[0], fitted[1], *_sup_speed(domain, fitted[1], V, scales[base][1]))
             return (*fitted, (slab, check), label)
     field = linear_field(goal, params, domain, margin)
-    s, p = _sup_speed(domain, field, V)
+    # ‖v̂‖_V² = Σ_j V_j K² e_j² is convex: its sup over the polytope 𝒫 is at a vertex, exactly
+    X = np.array([[*v, t] for v in domain.polygon for t in domain.theta])
+    speeds = np.sqrt(np.sum(V * field.velocity(X) ** 2, axis=1))
+    s, p = float(speeds.max()), tuple(float(c) for c in X[int(np.argmax(speeds))])
     # (21) holds here for every convex 𝒫 and interior goal: l_iᵀv̂ = K(β_i(x*) − β_i(x)) ≥ 0.9 K β_i(x*) on the slab
     return 1.0, field, s, p, _fast_inward_slab(domain, field, goal), "linear"
 
 
 def _certify_auto(domain: ConvexDomain, goal, params: ControllerParams, speed_margin: float) -> Certificate:
-    """`field = "auto"`: certify every family, keep the one with the smallest `settle_estimate` (the paper's field
+    """`field = "auto"`: certify every family, keep the one with the smallest `figure_of_merit` (the paper's field
     only if strictly faster), and record that "auto" was asked for."""
     import dataclasses
 
@@ -527,7 +577,7 @@ def _certify_auto(domain: ConvexDomain, goal, params: ControllerParams, speed_ma
         except CertificationError as error:
             errors.append((kind, error))
             continue
-        found.append((settle_estimate(cert.field, domain), len(found), cert))
+        found.append((figure_of_merit(cert.field, domain, cert.params), len(found), cert))
     if not found:
         kind, first = errors[0]
         raise CertificationError(

@@ -81,8 +81,10 @@ EXTENDED_SUITE: tuple[tuple[str, str, tuple[float, float, float], tuple[float, f
     ("corridor x", "rest at far end", (0.57, 0.03, 0.01), (0.0, 0.0, 0.0)),
     ("corridor x", "moving to goal", (0.5, 0.02, 0.0), (-0.8, 0.05, 0.0)),
     ("corridor x", "moving away fast", (0.15, 0.03, 0.0), (0.9, 0.0, 0.0)),
+    ("corridor x", "rest at the side by the goal", (0.07, 0.005, 0.0), (0.0, 0.0, 0.0)),
     ("corridor y", "rest at far end", (0.025, 0.03, -0.01), (0.0, 0.0, 0.0)),
     ("corridor y", "moving away fast", (0.025, 0.35, 0.0), (0.0, -0.9, 0.0)),
+    ("corridor y", "rest at the side, midway", (0.045, 0.25, 0.005), (0.0, 0.0, 0.0)),
     ("box", "moving away fast", (0.02, 0.01, 0.0), (0.9, 0.2, 0.0)),
     ("box", "moving away diagonal", (-0.03, -0.03, 0.005), (-0.6, -0.6, -0.1)),
 )
@@ -170,9 +172,9 @@ def targets(results: dict) -> list[tuple[str, bool]]:
     for label, rows in (("old suite", fast[:len(SUITE)]), ("extended suite", fast)):
         s = _summary(rows)
         med, worst = s["median_ratio"], s["worst_ratio"]
-        out.append((f"fast, {label}: median ratio ≤ {TARGET_MEDIAN:g} (got {_fmt(med)})",
+        out.append((f"fast, {label}: median ratio ≤ {TARGET_MEDIAN:g} (got {_fmt(med, 3)})",
                     med is not None and med <= TARGET_MEDIAN))
-        out.append((f"fast, {label}: worst ratio ≤ {TARGET_WORST:g} (got {_fmt(worst)})",
+        out.append((f"fast, {label}: worst ratio ≤ {TARGET_WORST:g} (got {_fmt(worst, 3)})",
                     worst is not None and worst <= TARGET_WORST))
         out.append((f"fast, {label}: zero violations, every start settled (got {s['violations']} violations, "
                     f"{s['unsettled']} unsettled, {s['refused']} refused)",
@@ -180,8 +182,8 @@ def targets(results: dict) -> list[tuple[str, bool]]:
     return out
 
 
-def _fmt(value) -> str:
-    return f"{value:.2f}" if value is not None else "—"
+def _fmt(value, digits: int = 2) -> str:
+    return f"{value:.{digits}f}" if value is not None else "—"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
