@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from minifab.agents.errors import InputError
-from minifab.agents.monitor.auditor import AuditSettings
-from minifab.agents.runtime.agent import DEFAULT_PLANT, PLANTS
-from minifab.agents.runtime.launcher import DEFAULT_REALTIME, FleetSpec
-from minifab.layouts.loader import resolve_layout
+from minifab.agents.runtime.defaults import DEFAULT_PLANT, DEFAULT_REALTIME, PLANTS
 from minifab.protocol.keys import FactoryKeys, KeyNameError
 from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
+
+if TYPE_CHECKING:  # the heavy modules load when a command runs, not for --help
+    from minifab.agents.monitor.auditor import AuditSettings
+    from minifab.agents.runtime.launcher import FleetSpec
 
 
 def add_check_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by `audit` and `monitor`."""
+    from minifab.agents.monitor.auditor import AuditSettings
+
     defaults = AuditSettings()
     parser.add_argument("--stuck-bound", type=float, default=defaults.stuck_bound, metavar="S",
                         help=f"seconds on a mission without moving before a courier counts as stuck "
@@ -26,6 +30,8 @@ def add_check_options(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from(args: argparse.Namespace) -> AuditSettings:
+    from minifab.agents.monitor.auditor import AuditSettings
+
     for name in ("stuck_bound", "sync_window"):
         value = getattr(args, name)
         if not value > 0:
@@ -36,7 +42,9 @@ def settings_from(args: argparse.Namespace) -> AuditSettings:
 def add_fleet_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--factory", default="", help="factory name (default: a fresh one per run)")
     parser.add_argument("--workdir", metavar="DIR", help="folder for the agents' databases, recordings and logs "
-                        "(default: a new temporary folder)")
+                        "(default: a new temporary folder, whose scratch files are removed at the end)")
+    parser.add_argument("--keep", action="store_true", help="keep the temporary run folder's scratch files (stores, "
+                        "logs, the agents' own recordings)")
     parser.add_argument("--host", default="127.0.0.1", help="address the processes listen on (default loopback)")
     parser.add_argument("--base-port", type=int, metavar="P",
                         help="ports P, P+1, ... (couriers, then the monitor); default: free ports")
@@ -54,6 +62,10 @@ def add_plant_options(parser: argparse.ArgumentParser) -> None:
 
 
 def spec_from(args: argparse.Namespace, *, seed: int | None) -> FleetSpec:
+    """The `FleetSpec` of `up`/`run`'s arguments (checked)."""
+    from minifab.agents.runtime.launcher import FleetSpec
+    from minifab.layouts.loader import resolve_layout
+
     if args.couriers < 1:
         raise InputError(f"--couriers {args.couriers}: must be at least 1")
     if not 0 <= args.realtime <= 99:
@@ -66,6 +78,32 @@ def spec_from(args: argparse.Namespace, *, seed: int | None) -> FleetSpec:
     return FleetSpec(layout=resolve_layout(args.layout), couriers=args.couriers, factory=args.factory,
                      workdir=Path(args.workdir) if args.workdir else None, seed=seed, host=args.host, ports=ports,
                      realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed)
+
+
+def add_view_options(parser: argparse.ArgumentParser) -> None:
+    """``--view`` (serve the live view of the run and print its URL), ``--view-port``, ``--view-host``."""
+    parser.add_argument("--view", action="store_true", help="serve the live view (`minifab view`) of the run in the "
+                        "browser and print its URL")
+    parser.add_argument("--view-port", type=int, default=8765, metavar="P",
+                        help="port of the live view (default %(default)d; 0: any free port)")
+    parser.add_argument("--view-host", default="127.0.0.1", metavar="H",
+                        help="address the live view listens on (default %(default)s)")
+
+
+def start_view(args: argparse.Namespace, spec: FleetSpec, log_dir: Path | None = None):
+    """With ``--view``: (the spec with its factory and ports fixed, the started view process); else (spec, None)."""
+    if not getattr(args, "view", False):
+        return spec, None
+    if not 0 <= args.view_port <= 65535:
+        raise InputError(f"--view-port {args.view_port}: must be 0-65535")
+    from minifab.agents.view.running import fleet_with_known_endpoints, start_fleet_view
+
+    spec = fleet_with_known_endpoints(spec)
+    log = None
+    if log_dir is not None:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        log = log_dir / "view.log"
+    return spec, start_fleet_view(spec, host=args.view_host, port=args.view_port, log_path=log)
 
 
 def add_session_options(parser: argparse.ArgumentParser) -> None:

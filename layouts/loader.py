@@ -617,5 +617,6 @@ def resolve_layout(name: str) -> Path:
         return path
     bundled = bundled_layout(name)
     if not bundled.exists():
-        raise LayoutError(f"{name}: no such layout file (and no bundled layout of that name)")
+        known = ", ".join(sorted(p.stem for p in bundled.parent.glob("*.toml")))
+        raise LayoutError(f"{name}: no such layout file (and no bundled layout of that name; bundled: {known})")
     return bundled

@@ -14,7 +14,8 @@ from minifab.layouts.errors import LayoutError
 from minifab.layouts.plant_table import parse_plant
 from minifab.layouts.tables import COURIER_CONTROL_KEYS, check_keys, number, parse_params, vector
 
-__all__ = ["REGION_KEYS", "RUN_KEYS", "START_KEYS", "TOP_KEYS", "Scenario", "load_scenario", "read_toml"]
+__all__ = ["REGION_KEYS", "RUN_KEYS", "START_KEYS", "TOP_KEYS", "Scenario", "bundled_scenarios", "load_scenario",
+           "read_toml", "resolve_scenario"]
 
 #: The keys each table of a scenario file may hold (docs/scenario-format.md); any other key is refused.
 TOP_KEYS = {"courier", "controller", "region", "start", "run", "plant"}
@@ -97,6 +98,49 @@ def _table(doc: dict, key: str, file: str, *, required: bool) -> dict:
     if not isinstance(doc[key], dict):
         raise LayoutError(f"{file}: [{key}] must be a table")
     return doc[key]
+
+
+def bundled_scenarios() -> dict[str, Path]:
+    """The scenario files shipped in `minifab.layouts` (package data, ``examples/*.toml``), by name.
+
+    Returns
+    -------
+    dict of str to Path
+        Each bundled scenario's name (its file name without ``.toml``, e.g. ``example``) and its path.
+    """
+    from importlib import resources
+
+    folder = Path(str(resources.files("minifab.layouts").joinpath("examples")))
+    return {path.stem: path for path in sorted(folder.glob("*.toml"))}
+
+
+def resolve_scenario(name: str | Path) -> Path:
+    """A scenario named on the command line: a path if it exists or ends in ``.toml``, else a bundled scenario.
+
+    Parameters
+    ----------
+    name : str or Path
+        A path to a scenario file, or the name of a bundled scenario (`bundled_scenarios`, e.g. ``example``).
+
+    Returns
+    -------
+    Path
+        The scenario file (a path ending in ``.toml`` is returned even if it does not exist).
+
+    Raises
+    ------
+    LayoutError
+        If `name` is neither an existing file nor a ``.toml`` path nor a bundled scenario (the message lists the
+        bundled ones).
+    """
+    path = Path(name)
+    if path.exists() or path.suffix == ".toml":
+        return path
+    bundled = bundled_scenarios()
+    if str(name) not in bundled:
+        raise LayoutError(f"{name}: no such scenario file (and no bundled scenario of that name; bundled: "
+                          f"{', '.join(bundled) or 'none'})")
+    return bundled[str(name)]
 
 
 def load_scenario(path: str | Path) -> Scenario:

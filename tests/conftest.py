@@ -1,10 +1,12 @@
-"""Shared test configuration: deterministic hypothesis runs."""
+"""Shared test configuration: deterministic hypothesis runs; pytester for the plugin's tests (tests/testing)."""
 
 from __future__ import annotations
 
 import os
 
 from hypothesis import HealthCheck, settings
+
+pytest_plugins = ("pytester",)
 
 settings.register_profile(
     "ci",

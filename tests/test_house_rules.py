@@ -19,6 +19,7 @@ ROOMS = {
     "minifab.protocol": ROOT / "protocol",
     "minifab.layouts": ROOT / "layouts",
     "minifab.agents": ROOT / "agents",
+    "minifab.testing": ROOT / "testing",
 }
 MAX_LINES = 700
 #: The CLI layer: argument parsing and printing, calling the library.
@@ -82,6 +83,7 @@ def test_the_rules_see_the_whole_house():
     counts = {package: sum(room(name) == package for name in MODULES) for package in ROOMS}
     assert counts["minifab.control"] >= 10 and counts["minifab.protocol"] >= 8
     assert counts["minifab.layouts"] >= 8 and counts["minifab.agents"] >= 40
+    assert counts["minifab.testing"] >= 5
     assert any(target.startswith("minifab.control.") for target in IMPORTS["minifab.layouts.model"])
 
 
@@ -94,6 +96,16 @@ def test_lower_rooms_import_only_what_they_may(package, allowed):
     allowed = allowed | {package}
     bad = offenders(lambda name, target: room(name) == package and room(target) not in allowed)
     assert not bad, f"{package} may import only {sorted(allowed)}:\n" + "\n".join(bad)
+
+
+def test_testing_imports_the_library_and_nothing_imports_testing():
+    """`minifab.testing` (the pytest plugin) builds on agents, layouts, control and protocol, but not on the CLI
+    layer (checked below for every library module); no other room imports it."""
+    allowed = {"minifab.testing", "minifab.agents", "minifab.layouts", "minifab.control", "minifab.protocol"}
+    bad = offenders(lambda name, target: room(name) == "minifab.testing" and room(target) not in allowed)
+    assert not bad, f"minifab.testing may import only {sorted(allowed)}:\n" + "\n".join(bad)
+    users = offenders(lambda name, target: room(name) != "minifab.testing" and room(target) == "minifab.testing")
+    assert not users, "no room imports minifab.testing:\n" + "\n".join(users)
 
 
 def test_no_library_module_imports_the_cli_layer():

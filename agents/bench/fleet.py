@@ -20,7 +20,7 @@ from minifab.agents.fleet.simulation import FleetConfig, FleetSim
 from minifab.agents.planning.missions import RandomMissions, start_places
 from minifab.agents.runtime.realtime_capacity import realtime_bench
 from minifab.layouts.generators import grid_toml
-from minifab.layouts.loader import bundled_layout, load_layout
+from minifab.layouts.loader import bundled_layout, load_layout, resolve_layout
 
 SIZES = (1, 2, 4, 8, 16)
 
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     if args.grid:
         with tempfile.TemporaryDirectory() as folder:
             return _run(args, _grid_layout(args.grid, Path(folder)))
-    return _run(args, load_layout(args.layout or bundled_layout("grid")))
+    return _run(args, load_layout(resolve_layout(args.layout) if args.layout else bundled_layout("grid")))
 
 
 def _run(args: argparse.Namespace, layout) -> int:

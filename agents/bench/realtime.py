@@ -9,8 +9,9 @@ import json
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.runtime.launcher import DEFAULT_REALTIME
+from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.agents.runtime.realtime_capacity import SIZES, THRESHOLD, realtime_bench
+from minifab.layouts.loader import resolve_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -32,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--sizes {args.sizes!r}: expected comma-separated integers") from None
     if not sizes or sizes[0] < 1 or not args.seconds > 0 or not 0 < args.threshold < 1:
         raise InputError("--sizes must be ≥ 1, --seconds > 0 and --threshold in (0, 1)")
-    result = realtime_bench(Path(args.layout) if args.layout else None, sizes=sizes, seconds=args.seconds,
+    result = realtime_bench(resolve_layout(args.layout) if args.layout else None, sizes=sizes, seconds=args.seconds,
                             threshold=args.threshold, realtime=args.realtime)
     print(f"largest real-time fleet: {result['max_agents']} agents (< {100 * args.threshold:g} % overruns at 1 kHz, "
           f"{result['cpus']} CPUs)")

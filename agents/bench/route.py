@@ -11,7 +11,7 @@ import time
 
 from minifab.agents.planning.route_sim import DEFAULT_CONTROL_PERIOD, simulate_route
 from minifab.agents.planning.routing import shortest_route
-from minifab.layouts.loader import bundled_layout, load_layout
+from minifab.layouts.loader import bundled_layout, load_layout, resolve_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    layout = load_layout(args.layout or bundled_layout("l-corridor"))
+    layout = load_layout(resolve_layout(args.layout) if args.layout else bundled_layout("l-corridor"))
     route = shortest_route(layout, args.source, args.target)
     print(
         f"{layout.name}: {route.source.id} → {route.target.id} through {' → '.join(route.areas)}, "

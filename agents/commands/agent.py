@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 import math
-from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.runtime.agent import DEFAULT_PLANT, PLANTS, AgentSettings, default_paths, roster_of, run_agent
+from minifab.agents.runtime.agent import AgentSettings, default_paths, roster_of, run_agent
+from minifab.agents.runtime.defaults import DEFAULT_PLANT, PLANTS
+from minifab.layouts.loader import resolve_layout
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
 
@@ -28,6 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="peer endpoint to connect to (repeatable; Zenoh 1.x peers do not relay: list them all)")
     parser.add_argument("--multicast", action="store_true", help="turn multicast scouting on (a LAN without a list)")
+    parser.add_argument("--no-gossip", action="store_true",
+                        help="turn Zenoh's gossip scouting off: connect only to the --connect endpoints (test relays)")
     parser.add_argument("--db", metavar="PATH", help="SQLite file of the protocol state (default "
                         "minifab-state/<factory>/<id>.db); the courier's physical state is kept beside it")
     parser.add_argument("--record", metavar="FILE.jsonl", help="this agent's recording (default beside --db)")
@@ -50,6 +53,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "default %(default)s")
     parser.add_argument("--plant-seed", type=int, default=0, metavar="K",
                         help="seed of the planar plant's sensor noise (with the courier id and incarnation)")
+    parser.add_argument("--test-faults", action="store_true",
+                        help="accept test-only faults as 'fault ...' lines on stdin (drive out of the held areas, "
+                             "slow control loop; docs/testing.md); only the process that started the agent can send "
+                             "them")
     parser.set_defaults(func=run)
 
 
@@ -57,7 +64,7 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
     """The agent's settings from its checked arguments (InputError naming the option otherwise)."""
     courier = check_name(args.courier, "--id")
     factory = check_name(args.factory, "--factory")
-    layout = Path(args.layout)
+    layout = resolve_layout(args.layout)
     if not layout.exists():
         raise InputError(f"--layout {layout}: no such file")
     if not (math.isfinite(args.control_period) and 1e-4 <= args.control_period <= 0.1):
@@ -73,10 +80,11 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
     return AgentSettings(
         layout=layout, courier=courier, roster=roster_of(args.roster, courier), start=args.start, db=db,
         record=record, factory=factory,
-        session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast),
+        session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast,
+                                gossip_scouting=not args.no_gossip),
         t0=args.t0, missions=missions, seed=args.seed, dt=args.control_period, stop_on_eof=args.stop_on_eof,
         stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go, plant=args.plant,
-        plant_seed=args.plant_seed,
+        plant_seed=args.plant_seed, test_faults=args.test_faults,
     )
 
 

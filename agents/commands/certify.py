@@ -20,7 +20,7 @@ import numpy as np
 from minifab.agents.errors import InputError
 from minifab.control.certify import certify
 from minifab.control.errors import ControlError
-from minifab.layouts.scenario import load_scenario
+from minifab.layouts.scenario import load_scenario, resolve_scenario
 
 #: Couriers per batched run (larger sample counts run in chunks).
 CHUNK = 2000
@@ -28,7 +28,7 @@ CHUNK = 2000
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("certify", help="certify a scenario's region and Monte Carlo its savable starts")
-    parser.add_argument("scenario", help="scenario TOML file")
+    parser.add_argument("scenario", help="scenario TOML file (or a bundled scenario's name, e.g. example)")
     parser.add_argument("--samples", type=int, default=1000, metavar="N", help="random savable starts (default 1000)")
     parser.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
     parser.add_argument("--json", metavar="OUT", help="write the report as JSON")
@@ -58,6 +58,9 @@ def monte_carlo(certificate, samples: int, seed: int, duration: float, dt: float
     settle, violations = [], {}
     worst = {"max_upsilon": 0.0, "max_velocity_norm": 0.0, "min_margin": np.inf}
     steps, wall, cpu = 0, 0.0, 0.0
+    from minifab.agents.progress import progress_bar
+
+    bar = progress_bar(samples, "Monte Carlo", unit="start")
     for lo in range(0, samples, CHUNK):
         hi = min(samples, lo + CHUNK)
         batch = BatchController(certificate, hi - lo)
@@ -66,6 +69,7 @@ def monte_carlo(certificate, samples: int, seed: int, duration: float, dt: float
         cpu += time.process_time() - t0
         wall += result.seconds
         steps += result.steps * (hi - lo)
+        bar(hi)
         for rule, count in result.violations().items():
             violations[rule] = violations.get(rule, 0) + count
         if domain is not None:  # judge (5) against the real region too
@@ -76,6 +80,7 @@ def monte_carlo(certificate, samples: int, seed: int, duration: float, dt: float
         worst["max_velocity_norm"] = max(worst["max_velocity_norm"], float(result.max_velocity_norm.max()))
         worst["min_margin"] = min(worst["min_margin"], float(result.min_margin.min()))
         settle.append(result.settled_at)
+    bar.close()
     times = np.concatenate(settle)
     done = times[~np.isnan(times)]
     quantiles = {f"p{q}": float(np.percentile(done, q)) for q in (10, 50, 90, 99)} if len(done) else {}
@@ -109,7 +114,7 @@ def _point(p) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.samples < 1:
         raise InputError(f"--samples: must be ≥ 1, got {args.samples}")
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(resolve_scenario(args.scenario))
     certificate, plant_cert = _certificate(scenario)
     c = certificate
     print(f"certificate for {scenario.path} (field {c.params.field!r}, goal {_point(c.goal)})")

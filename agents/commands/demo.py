@@ -16,9 +16,8 @@ import sys
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.monitor.report import print_summary
-from minifab.agents.options import add_plant_options
-from minifab.agents.runtime.launcher import DEFAULT_REALTIME, FleetSpec, run_fleet
+from minifab.agents.options import add_plant_options, add_view_options, start_view
+from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.layouts.loader import bundled_layout
 
 
@@ -33,6 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="SCHED_FIFO priority of the control threads (0: normal scheduling)")
     parser.add_argument("--paper", action="store_true", help="also write the paper's Figure 3 runs into paper/")
     add_plant_options(parser)
+    add_view_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -57,6 +57,9 @@ def paper_page(out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from minifab.agents.monitor.report import print_summary
+    from minifab.agents.runtime.launcher import FleetSpec, run_fleet
+
     if not args.duration > 0 or args.couriers < 1:
         raise InputError("demo: --duration must be positive and --couriers at least 1")
     from minifab.agents.monitor.auditor import load_audit_layout
@@ -70,14 +73,27 @@ def run(args: argparse.Namespace) -> int:
     if spec.workdir.is_dir():
         shutil.rmtree(spec.workdir)  # a fresh run: the agents must not recover an earlier demo's state
     record = out / "recording.jsonl"
-    summary = run_fleet(spec, args.duration, record=record,
-                        progress=lambda line: print(line, file=sys.stderr, flush=True))
+    spec, view = start_view(args, spec, out)
+    if view is not None:
+        print(f"live view: {view.url}", file=sys.stderr, flush=True)
+    try:
+        summary = run_fleet(spec, args.duration, record=record,
+                            progress=lambda line: print(line, file=sys.stderr, flush=True))
+    finally:
+        if view is not None:
+            view.stop()
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     print_summary(summary)
     layout = load_audit_layout(layout_path)
     fps = 10.0
     replay = sample([str(record)], layout, fps=fps, speed=2.0, max_frames=200)
-    gif = write_animation(replay, layout, out / "run.gif", fps=fps)
+    from minifab.agents.progress import progress_bar
+
+    bar = progress_bar(len(replay.frames), "rendering run.gif")
+    try:  # 1050 px wide, labels and paths legible
+        gif = write_animation(replay, layout, out / "run.gif", fps=fps, progress=bar)
+    finally:
+        bar.close()
     plot = write_path_plot(replay, layout, out / "paths.png")
     print(f"wrote {out}/summary.json, {record.name}, {plot.name}, {gif.name} ({len(replay.frames)} frames)")
     if args.paper:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from minifab.layouts.loader import load_layout
+from minifab.layouts.loader import load_layout, resolve_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    layout = load_layout(args.file)
+    layout = load_layout(resolve_layout(args.file))
     oneway = f", {len(layout.oneways)} one-way" if layout.oneways else ""
     print(
         f"{args.file}: layout {layout.name!r} is valid: {len(layout.tiles)} tiles, {len(layout.areas)} areas, "
@@ -43,7 +43,7 @@ def run_check(args: argparse.Namespace) -> int:
 def run_show(args: argparse.Namespace) -> int:
     from minifab.agents.viz.layouts import plot_layout
 
-    layout = load_layout(args.file)
+    layout = load_layout(resolve_layout(args.file))
     path = plot_layout(layout, args.out)
     print(f"wrote {path}")
     return 0

@@ -17,6 +17,7 @@ from minifab.agents.monitor.auditor import AuditGeometry, Auditor, load_audit_la
 from minifab.agents.monitor.live import DEFAULT_REORDER_WINDOW, LiveMonitor, monitor_settings
 from minifab.agents.monitor.report import print_summary, write_summary
 from minifab.agents.options import add_check_options, settings_from
+from minifab.layouts.loader import resolve_layout
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import parse_endpoints
 
@@ -40,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 async def monitor(args: argparse.Namespace) -> dict:
-    layout = load_audit_layout(args.layout)
+    layout = load_audit_layout(resolve_layout(args.layout))
     auditor = Auditor(AuditGeometry.from_layout(layout), settings_from(args))
     settings = monitor_settings(parse_endpoints(args.listen, "--listen"), parse_endpoints(args.connect, "--connect"))
     live = LiveMonitor(args.factory, auditor, settings, reorder_window=args.reorder_window,

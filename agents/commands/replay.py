@@ -14,7 +14,7 @@ from pathlib import Path
 from minifab.agents.errors import InputError
 from minifab.agents.monitor.auditor import load_audit_layout
 from minifab.agents.monitor.report import resolve_layout
-from minifab.agents.viz.replay import sample, write_animation, write_path_plot
+from minifab.agents.viz.replay import GIF_DPI, sample, write_animation, write_path_plot
 
 MAX_FPS = 10.0
 
@@ -29,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "%(default)g)")
     parser.add_argument("--speed", type=float, default=1.0, help="run seconds per animation second (default 1)")
     parser.add_argument("--max-frames", type=int, default=400, help="cap on frames (default %(default)d)")
-    parser.add_argument("--dpi", type=float, default=72, help="resolution of the GIF (default %(default)g)")
+    parser.add_argument("--dpi", type=float, default=GIF_DPI,
+                        help="resolution of the GIF (default %(default)g: 1050 px wide)")
     parser.set_defaults(func=run)
 
 
@@ -47,7 +48,13 @@ def run(args: argparse.Namespace) -> int:
     header = read_header(args.files[0])
     layout = load_audit_layout(resolve_layout(header, Path(args.files[0]), args.layout))
     replay = sample(args.files, layout, fps=args.fps, speed=args.speed, max_frames=args.max_frames)
-    gif = write_animation(replay, layout, args.out, fps=args.fps, dpi=args.dpi)
+    from minifab.agents.progress import progress_bar
+
+    bar = progress_bar(len(replay.frames), f"rendering {args.out}")
+    try:
+        gif = write_animation(replay, layout, args.out, fps=args.fps, dpi=args.dpi, progress=bar)
+    finally:
+        bar.close()
     print(f"wrote {gif} ({len(replay.frames)} frames, {gif.stat().st_size / 1e6:.2f} MB)")
     if args.plot:
         print(f"wrote {write_path_plot(replay, layout, args.plot)}")

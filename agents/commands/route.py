@@ -6,7 +6,7 @@ import argparse
 import json
 
 from minifab.agents.planning.routing import routes, shortest_route
-from minifab.layouts.loader import load_layout
+from minifab.layouts.loader import load_layout, resolve_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    layout = load_layout(args.file)
+    layout = load_layout(resolve_layout(args.file))
     best = shortest_route(layout, args.source, args.target, avoid=args.avoid)
     others = routes(layout, args.source, args.target, k=1 + args.alternatives, avoid=args.avoid)[1:]
     if args.json:

@@ -15,9 +15,7 @@ import threading
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.monitor.report import print_summary
-from minifab.agents.options import add_fleet_options, spec_from
-from minifab.agents.runtime.launcher import run_fleet
+from minifab.agents.options import add_fleet_options, add_view_options, spec_from, start_view
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -29,20 +27,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--record", metavar="FILE.jsonl", help="merged recording (default: in the run folder)")
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the summary JSON here")
     add_fleet_options(parser)
+    add_view_options(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from minifab.agents.monitor.report import print_summary
+    from minifab.agents.runtime.launcher import run_fleet
+    from minifab.agents.runtime.scratch import remove_scratch
+
     if not args.duration > 0:
         raise InputError(f"--duration {args.duration!r}: must be a positive number of seconds")
     spec = spec_from(args, seed=args.seed)
     stop = threading.Event()
+    say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
+    spec, view = start_view(args, spec, Path(args.workdir) if args.workdir else None)
+    if view is not None:
+        say(f"live view: {view.url}")
     previous = signal.signal(signal.SIGINT, lambda *_: stop.set())  # Ctrl-C: stop early, still merge and audit
     try:
-        summary = run_fleet(spec, args.duration, record=args.record, stop=stop,
-                            progress=lambda line: print(line, file=sys.stderr, flush=True))
+        summary = run_fleet(spec, args.duration, record=args.record, stop=stop, progress=say)
     finally:
         signal.signal(signal.SIGINT, previous)
+        if view is not None:
+            view.stop()
     print_summary(summary)
     loop = summary["control_loop"]["total"]
     print(f"control loops: {loop['overruns']} overruns in {loop['periods']} periods "
@@ -50,4 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if not args.workdir and not args.keep:
+        remove_scratch(summary["workdir"], keep=[summary["recording"]])
+        print(f"removed the run folder's scratch files (--keep keeps them); recording {summary['recording']}")
     return 0 if summary["clean"] else 1

@@ -13,12 +13,12 @@ from minifab.control.errors import ControlError
 from minifab.control.hybrid import HybridController
 from minifab.control.report import run_report
 from minifab.control.simulate import simulate
-from minifab.layouts.scenario import load_scenario
+from minifab.layouts.scenario import load_scenario, resolve_scenario
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("sim", help="simulate one courier in one convex region (a scenario file)")
-    parser.add_argument("scenario", help="scenario TOML file")
+    parser.add_argument("scenario", help="scenario TOML file (or a bundled scenario's name, e.g. example)")
     parser.add_argument("--json", metavar="OUT.json", help="write the run report as JSON")
     parser.add_argument("--plot", metavar="OUT.png", help="write a plot of the run")
     parser.set_defaults(func=run)
@@ -39,7 +39,7 @@ def simulate_scenario(scenario):
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(resolve_scenario(args.scenario))
     if scenario.plant is not None:  # the planar-motor plant (docs/plant.md)
         from minifab.layouts.plant_table import simulate_plant_scenario
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from minifab.agents.errors import InputError
 from minifab.agents.planning.route_sim import DEFAULT_CONTROL_PERIOD, route_report, simulate_route
 from minifab.agents.planning.routing import shortest_route
-from minifab.layouts.loader import load_layout
+from minifab.layouts.loader import load_layout, resolve_layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.control_period > 0 or (args.duration is not None and not args.duration > 0):
         raise InputError("sim-route: --control-period and --duration must be positive")
-    layout = load_layout(args.file)
+    layout = load_layout(resolve_layout(args.file))
     route = shortest_route(layout, args.source, args.target)
     chain_run = simulate_route(
         route, control_period=args.control_period, duration=args.duration, stop_at_transitions=args.stop_at_transitions

@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import math
+import re
 from pathlib import Path
 
 from minifab.agents import recording as rec
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.agents.progress import progress_bar
 from minifab.layouts.loader import load_layout, resolve_layout
 
 
@@ -37,9 +39,17 @@ def run(args: argparse.Namespace) -> int:
     if args.voters is not None and args.voters < 1:
         raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {args.voters}")
     layout = load_layout(resolve_layout(args.layout))
-    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    bar = None if args.quiet else progress_bar(math.ceil(args.sim_seconds), "simulate-fleet", unit="sim s")
+
+    def progress(line: str) -> None:  # one updating line: simulated seconds done, rate, time left, the figures
+        match = re.match(r"t=\s*([-0-9.]+)s\s+(.*)", line)
+        if bar is not None and match:
+            bar.note(" ".join(w for w in match.group(2).split() if w.split("=")[0] in (
+                "missions", "collisions", "area_violations", "overlaps", "stuck")))
+            bar(min(bar.total, max(0, math.floor(float(match.group(1))))))
+
     config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
-                         voters=args.voters, progress=progress)
+                         voters=args.voters, progress=None if bar is None else progress)
     handle = None
     sink = None
     if args.record:
@@ -52,6 +62,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if handle is not None:
             handle.close()
+        if bar is not None:
+            bar(bar.total)
+            bar.close()
     text = json.dumps(summary, indent=2)
     if args.json:
         Path(args.json).write_text(text + "\n", encoding="utf-8")

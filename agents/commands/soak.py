@@ -57,9 +57,13 @@ def run(args: argparse.Namespace) -> int:
     grants = requests = messages = acquire_messages = deadlocks = events = lost_in_crash = 0
     refused: dict[str, int] = {}
     per_family: dict[str, dict[str, float]] = {}
-    for seed in range(args.first_seed, args.first_seed + args.seeds):
+    from minifab.agents.progress import progress_bar
+
+    bar = progress_bar(args.seeds, "soak protocol", unit="seed")
+    for done, seed in enumerate(range(args.first_seed, args.first_seed + args.seeds), start=1):
         family, config = scenario_for(args.profile, seed)
         result = run_seed(seed, config)
+        bar(done)
         stats = per_family.setdefault(family, {"seeds": 0, "violations": 0, "liveness_failures": 0, "grants": 0})
         stats["seeds"] += 1
         stats["violations"] += len(result.violations)
@@ -82,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         events += result.events
         for reason, count in result.refused.items():
             refused[reason] = refused.get(reason, 0) + count
+    bar.close()
     uncontended = []
     for agents, voters in ((3, None), (5, None), (10, None), (10, 5), (30, 5)):
         acquire, cycle = uncontended_messages(agents, voters=voters)

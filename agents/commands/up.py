@@ -18,9 +18,7 @@ import threading
 import time
 from pathlib import Path
 
-from minifab.agents.monitor.report import print_summary
-from minifab.agents.options import add_fleet_options, spec_from
-from minifab.agents.runtime.launcher import Fleet, ordered_summary
+from minifab.agents.options import add_fleet_options, add_view_options, spec_from, start_view
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,45 +31,62 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the run's summary JSON on exit")
     parser.add_argument("--print-commands", action="store_true", help="print every process's command line")
     add_fleet_options(parser)
+    add_view_options(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from minifab.agents.monitor.report import print_summary
+    from minifab.agents.runtime.launcher import Fleet, ordered_summary
+    from minifab.agents.runtime.scratch import remove_scratch
+
     spec = spec_from(args, seed=None if args.no_missions else args.seed)
     stop = threading.Event()
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
-    fleet = Fleet(spec, on_line=lambda name, line: say(line) if name == "monitor" else None)
-
-    def on_signal(*_: object) -> None:
-        stop.set()
-        fleet.cancel.set()
-
-    handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    if args.print_commands:
-        for name, cmd in fleet.commands().items():
-            print(f"{name}: {shlex.join(cmd)}")
+    # the monitor's progress lines only: its own summary at exit would repeat the run's (printed once, below)
+    fleet_lines = lambda name, line: say(line) if name == "monitor" and line.startswith("monitor ") else None  # noqa: E731
+    spec, view = start_view(args, spec, Path(args.workdir) if args.workdir else None)
     try:
-        with fleet:
-            say(f"factory {fleet.factory}: {len(fleet.ids)} couriers and a monitor, endpoints "
-                f"{', '.join(fleet.endpoints)}; run folder {fleet.workdir}; Ctrl-C stops")
-            began = time.monotonic()
-            try:
-                fleet.go()
+        fleet = Fleet(spec, on_line=fleet_lines)
+
+        def on_signal(*_: object) -> None:
+            stop.set()
+            fleet.cancel.set()
+
+        handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        if args.print_commands:
+            for name, cmd in fleet.commands().items():
+                print(f"{name}: {shlex.join(cmd)}")
+        try:
+            with fleet:
+                say(f"factory {fleet.factory}: {len(fleet.ids)} couriers and a monitor, endpoints "
+                    f"{', '.join(fleet.endpoints)}; run folder {fleet.workdir}; Ctrl-C stops")
+                if view is not None:
+                    say(f"live view: {view.url}")
                 began = time.monotonic()
-                say("all couriers placed and running")
-            except InterruptedError:
-                pass
-            stop.wait()
-            ran = time.monotonic() - began
-            say("stopping ...")
+                try:
+                    fleet.go()
+                    began = time.monotonic()
+                    say("all couriers placed and running")
+                except InterruptedError:
+                    pass
+                stop.wait()
+                ran = time.monotonic() - began
+                say("stopping ...")
+        finally:
+            for signum, handler in handlers.items():
+                signal.signal(signum, handler)
     finally:
-        for signum, handler in handlers.items():
-            signal.signal(signum, handler)
+        if view is not None:
+            view.stop()
     merged = Path(args.record) if args.record else fleet.workdir / "run.jsonl"
     fleet.merge(merged)
     summary = ordered_summary({**fleet.audit(merged, ran), "recording": str(merged)})
     print_summary(summary)
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if not args.workdir and not args.keep:
+        remove_scratch(fleet.workdir, keep=[merged])
+        print("removed the run folder's scratch files (--keep keeps them)")
     print(f"stopped; recording {merged}")
     return 0 if summary["clean"] else 1

@@ -14,6 +14,7 @@ The live verdict is best effort: a subscriber may miss samples. The agents' own 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
@@ -76,14 +77,26 @@ class LiveMonitor:
         self._last_arrival = 0.0
         self._waiters: list[tuple[Callable[[LiveMonitor], bool], asyncio.Future]] = []
         self._flush_handle: asyncio.TimerHandle | None = None
+        self._inbox: collections.deque[tuple[str, bytes]] = collections.deque()  # Zenoh threads → loop
+        self._drain_pending = False
 
     # --- Zenoh side (Zenoh threads): hand over to the loop only ------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Queue the sample; wake the loop only when no drain is pending (a burst costs one wake-up)."""
         loop = self._loop
         if loop is None or loop.is_closed():
             return
-        with contextlib.suppress(RuntimeError):  # loop closing
-            loop.call_soon_threadsafe(self._receive, str(sample.key_expr), sample.payload.to_bytes())
+        self._inbox.append((str(sample.key_expr), sample.payload.to_bytes()))
+        if not self._drain_pending:
+            self._drain_pending = True
+            with contextlib.suppress(RuntimeError):  # loop closing
+                loop.call_soon_threadsafe(self._drain)
+
+    def _drain(self) -> None:
+        self._drain_pending = False  # before popping: a sample queued from now on schedules another drain
+        while self._inbox:
+            key, data = self._inbox.popleft()
+            self._receive(key, data)
 
     # --- loop side ---------------------------------------------------------------------------------------
     def _invalid(self, key: str, message: str) -> None:
@@ -172,6 +185,11 @@ class LiveMonitor:
             return predicate(self)
 
     # --- life cycle --------------------------------------------------------------------------------------
+    @property
+    def session(self) -> zenoh.Session | None:
+        """The open session (None before `open` and after `close`), for other read-only queries."""
+        return self._session
+
     def open(self) -> None:
         """Open the session and subscribe (from the loop thread)."""
         self._loop = asyncio.get_running_loop()
@@ -191,6 +209,7 @@ class LiveMonitor:
             with contextlib.suppress(Exception):
                 self._session.close()
             self._session = None
+        self._drain()  # what the Zenoh threads queued before the session closed
         self.flush()
 
     def progress_line(self) -> str:

@@ -20,7 +20,9 @@ MAX_LISTED = 50
 def resolve_layout(header: Header, recording: Path, override: str | None) -> Path:
     """The layout file: ``override``, else the header's path as given, else relative to the recording."""
     if override:
-        return Path(override)
+        from minifab.layouts.loader import resolve_layout as resolve_named
+
+        return resolve_named(override)
     named = Path(header.layout)
     for candidate in (named, recording.parent / named, recording.parent / named.name):
         if candidate.is_file():
@@ -74,7 +76,8 @@ def print_summary(summary: dict[str, Any], out=None) -> None:
     fmt = lambda v: "n/a" if v is None else f"{v:.1f}"  # noqa: E731
     print(
         f"{summary['couriers']} couriers, {summary['duration_s']:.2f} s, {summary['records']} records: "
-        f"{summary['missions_completed']} missions done ({summary['throughput_per_min']:.2f}/min), "
+        f"{summary['missions_completed']} missions done ({summary['throughput_per_min']:.2f}/min: missions ÷ the "
+        f"{summary['duration_s']:.1f} s recorded), "
         f"acquire latency p50 {fmt(latency['p50'])} ms p99 {fmt(latency['p99'])} ms, "
         f"longest wait {summary['longest_wait_s']:.3f} s, deadlocks {summary['deadlocks_detected']} detected / "
         f"{summary['deadlocks_resolved']} resolved", file=out,

@@ -33,6 +33,9 @@ write the final counters, then close the Zenoh session from the loop (never insi
 
 Standard output carries one JSON line per life-cycle event (``ready``, ``mesh``, ``started``, ``mission``, ``idle``,
 ``bye``) so launchers and tests can wait on them.
+
+Test-only faults (``--test-faults``, docs/testing.md): ``fault ...`` lines on stdin — the launching process's pipe,
+never a network key — set a broken drive or a slow loop (`runtime.faults`), answered by a ``fault`` line.
 """
 
 from __future__ import annotations
@@ -63,6 +66,8 @@ from minifab.agents.brain.plant import plant_courier_brain
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import RandomMissions, ScriptedMissions
 from minifab.agents.runtime.control_loop import ControlLoop, IdealPlant, PlanarPlant
+from minifab.agents.runtime.defaults import DEFAULT_PLANT, PLANTS
+from minifab.agents.runtime.faults import Faults
 from minifab.agents.runtime.pose_store import PhysicalState, load_state, save_state, state_path
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.loader import load_layout
@@ -76,7 +81,7 @@ from minifab.protocol.store import SqliteStore
 from minifab.protocol.transport import ZenohTransport
 from minifab.protocol.zenoh_config import SessionSettings
 
-__all__ = ["DEFAULT_PLANT", "PERSIST_PERIOD", "PLANTS", "REALTIME_NICE", "SWITCH_INTERVAL", "Agent", "AgentSettings",
+__all__ = ["PERSIST_PERIOD", "REALTIME_NICE", "SWITCH_INTERVAL", "Agent", "AgentSettings",
            "CountingMissions", "agent_command", "default_paths", "emit", "first_error", "mission_source",
            "parse_start", "roster_of", "run_agent", "wall_epoch"]
 
@@ -88,9 +93,6 @@ PERSIST_PERIOD = 0.05
 REALTIME_NICE = -10
 #: GIL switch interval of an agent process (s): the control thread gets the GIL back within this.
 SWITCH_INTERVAL = 0.0005
-#: The simulated plants of ``--plant``: the planar-motor model (certified on shrunk domains) or ẍ = u.
-PLANTS = ("planar", "ideal")
-DEFAULT_PLANT = "planar"
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,7 @@ class AgentSettings:
     wait_go: bool = False  # first start: after holding the start area, wait for a "go" line on stdin
     plant: str = DEFAULT_PLANT  # "planar" or "ideal" (`PLANTS`)
     plant_seed: int = 0  # the planar plant's noise stream (with the courier id and the incarnation)
+    test_faults: bool = False  # accept test-only ``fault ...`` lines on stdin (`runtime.faults`)
 
 
 def emit(event: str, t: float, **fields: Any) -> None:
@@ -194,6 +197,7 @@ class Agent:
         self._group: asyncio.TaskGroup | None = None  # open while the agent runs (`run`)
         self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`_refresh_occupancy`)
         self._occupancy_view: object = None
+        self.faults = Faults() if settings.test_faults else None  # test-only faults, from stdin only
 
     # --- records ------------------------------------------------------------------------------------------
     def record(self, record: rec.Record) -> None:
@@ -380,7 +384,7 @@ class Agent:
             emit("ready", self.clock.now(), courier=self.id, held=sorted(self.node.held), restart=persisted is not None)
             async with asyncio.TaskGroup() as group:  # a failing task cancels the others and this body
                 self._group = group
-                if settings.stop_on_eof or settings.wait_go:
+                if settings.stop_on_eof or settings.wait_go or settings.test_faults:
                     self._spawn(self._watch_stdin())
                 self._spawn(self.boot(layout, persisted))
                 await self.stop_event.wait()
@@ -413,7 +417,7 @@ class Agent:
             brain.occupancy_source = self._read_occupancy
         self.control = ControlLoop(brain, plant, self.clock.now, self.post, dt=settings.dt, first=first,
                                    counters=self.counters, inbox=self.inbox, incarnation=incarnation,
-                                   realtime=settings.realtime)
+                                   realtime=settings.realtime, faults=self.faults)
         self.persist()
         # Real time and the cyclic garbage collector: a full collection walks every object of the process (layouts,
         # certificates, controllers: hundreds of thousands), stalling whichever thread triggered it for tens of ms.
@@ -457,14 +461,30 @@ class Agent:
                 await asyncio.sleep(0.5)  # back-off before asking again
 
     async def _watch_stdin(self) -> None:
-        """``go`` lines open the start gate; EOF (the launcher died or closed our pipe) stops with --stop-on-eof."""
+        """``go`` lines open the start gate; with --test-faults, ``fault ...`` lines set test-only faults
+        (`runtime.faults`); EOF (the launcher died or closed our pipe) stops with --stop-on-eof."""
         reader = asyncio.StreamReader()
         await self.loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
         while line := await reader.readline():
             if line.strip() == b"go":
                 self.go.set()
+            elif line.startswith(b"fault"):
+                self._fault(line.decode(errors="replace").strip().removeprefix("fault").strip())
         if self.settings.stop_on_eof:
             self.stop_event.set()
+
+    def _fault(self, text: str) -> None:
+        """One test-only fault line from stdin: applied and reported (``fault`` event), or refused (``fault`` event
+        with an ``error``); ignored without --test-faults."""
+        if self.faults is None:
+            log.warning("stdin line 'fault %s' ignored: the agent runs without --test-faults", text)
+            return
+        try:
+            state = self.faults.apply(text)
+        except InputError as error:
+            emit("fault", self.clock.now(), courier=self.id, error=str(error))
+            return
+        emit("fault", self.clock.now(), courier=self.id, **state)
 
     async def _stop_control(self) -> None:
         """Stop and join the control thread, then let its last hand-offs run (they are already queued)."""
@@ -542,7 +562,8 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
                   listen: Sequence[str], connect: Sequence[str], db: Path, record: Path, t0: float,
                   missions: Sequence[str] | None = None, seed: int | None = None,
                   stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
-                  wait_go: bool = False, plant: str | None = None, plant_seed: int = 0) -> list[str]:
+                  wait_go: bool = False, plant: str | None = None, plant_seed: int = 0,
+                  test_faults: bool = False, gossip: bool = True) -> list[str]:
     """The command line of one agent process (used by the launcher and the tests)."""
     cmd = [sys.executable, "-m", "minifab.agents", "agent", "--layout", str(layout), "--id", courier,
            "--roster", ",".join(roster), "--factory", factory, "--db", str(db), "--record", str(record),
@@ -569,6 +590,10 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
         cmd += ["--plant", plant]
     if plant_seed:
         cmd += ["--plant-seed", str(plant_seed)]
+    if test_faults:
+        cmd.append("--test-faults")
+    if not gossip:
+        cmd.append("--no-gossip")
     return cmd
 
 

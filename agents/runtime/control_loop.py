@@ -133,7 +133,7 @@ class ControlLoop(threading.Thread):
     def __init__(self, brain: CourierBrain, plant: IdealPlant | PlanarPlant, clock: Callable[[], float],
                  post: Callable[[str, Any], None], *, dt: float = 1e-3, first: BrainOutput | None = None,
                  counters: dict[str, int] | None = None, inbox: queue.SimpleQueue | None = None,
-                 incarnation: int = 1, realtime: int = 0) -> None:
+                 incarnation: int = 1, realtime: int = 0, faults: Any = None) -> None:
         super().__init__(name=f"control-{brain.id}", daemon=True)
         self.brain = brain
         self.plant = plant
@@ -145,6 +145,7 @@ class ControlLoop(threading.Thread):
         self.counters = counters if counters is not None else {"missions_started": 0, "missions_done": 0}
         self.incarnation = incarnation
         self.realtime = realtime
+        self.faults = faults  # test-only faults (`runtime.faults.Faults`, ``--test-faults``), or None
         self.scheduling = "SCHED_OTHER"
         self._halt = threading.Event()
         self._first = first
@@ -238,6 +239,8 @@ class ControlLoop(threading.Thread):
             stepped = mono()
             t = self.clock()
             self._tick(t, k)
+            if self.faults is not None:
+                self.faults.delay()
             done = mono()
             spent, plant_spent = done - stepped, stepped - began
             stats.ticks += 1
@@ -323,6 +326,8 @@ class ControlLoop(threading.Thread):
                     self._u, self._mode = (0.0, 0.0, 0.0), "s"
         if command is not None:
             self._u, self._mode = command.u, command.mode
+        if self.faults is not None:
+            self._u = self.faults.command(self._u, self.plant.x, self.plant.v)
         if out.actions or out.records:
             self._emit(out, t)
         else:

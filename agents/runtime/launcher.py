@@ -27,18 +27,17 @@ from typing import Any
 
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import courier_ids, start_places
-from minifab.agents.runtime.agent import DEFAULT_PLANT, agent_command
+from minifab.agents.runtime.agent import agent_command
+from minifab.agents.runtime.defaults import DEFAULT_PLANT
 from minifab.agents.runtime.supervisor import Child, Supervisor
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.loader import load_layout
 from minifab.layouts.model import Layout
 from minifab.protocol.zenoh_config import free_ports
 
-__all__ = ["CONTRACT_KEYS", "DEFAULT_REALTIME", "STOP_GRACE", "Fleet", "FleetSpec", "ordered_summary",
+__all__ = ["CONTRACT_KEYS", "STOP_GRACE", "Fleet", "FleetSpec", "ordered_summary",
            "run_fleet", "start_spec"]
 
-#: SCHED_FIFO priority of the agents' control threads (agents fall back to normal scheduling if not permitted).
-DEFAULT_REALTIME = 10
 #: Seconds a process gets to stop after SIGTERM before it is killed.
 STOP_GRACE = 15.0
 
@@ -64,6 +63,9 @@ class FleetSpec:
     ids: Sequence[str] | None = None
     plant: str = DEFAULT_PLANT  # the agents' simulated plant (`minifab agent --plant`)
     plant_seed: int = 0
+    test_faults: bool = False  # agents accept test-only faults on stdin (`minifab agent --test-faults`)
+    connect: Mapping[str, Sequence[str]] | None = None  # per courier: its --connect (default: every other process)
+    gossip: bool = True  # Zenoh gossip scouting of the agents (off: only the --connect endpoints)
 
 
 def start_spec(place: Any) -> str:
@@ -129,13 +131,16 @@ class Fleet:
     def _agent_cmd(self, index: int, cid: str) -> list[str]:
         spec = self.spec
         others = [e for i, e in enumerate(self.endpoints) if i != index and (spec.monitor or i < len(self.ids))]
+        if spec.connect is not None:
+            others = [*spec.connect[cid], *self.endpoints[len(self.ids):len(self.ids) + spec.monitor]]
         missions = spec.missions.get(cid, ()) if spec.missions is not None else None
         return agent_command(spec.layout, cid, self.ids, self.starts[cid], factory=self.factory,
                              listen=[self.endpoints[index]], connect=others, db=self.db(cid),
                              record=self.recording(cid), t0=self.t0, missions=missions,
                              seed=spec.seed if spec.missions is None else None, stop_on_eof=True,
                              stats_every=spec.stats_every, realtime=spec.realtime, wait_go=True,
-                             plant=spec.plant, plant_seed=spec.plant_seed)
+                             plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
+                             gossip=spec.gossip)
 
     def _monitor_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "minifab.agents", "monitor", "--factory", self.factory, "--layout",
@@ -254,8 +259,7 @@ class Fleet:
         from minifab.agents.monitor.report import audit_files
 
         summary, _ = audit_files([str(merged)], str(self.spec.layout), AuditSettings())
-        if duration:
-            summary["throughput_per_min"] = round(60.0 * summary["missions_completed"] / duration, 4)
+        if duration:  # throughput_per_min stays the Auditor's: missions divided by the recorded span
             summary["run_seconds"] = round(duration, 3)
         summary["control_loop"] = self.loop_stats()
         summary["factory"] = self.factory

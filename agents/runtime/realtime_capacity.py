@@ -17,7 +17,8 @@ from typing import Any
 
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import start_places
-from minifab.agents.runtime.launcher import DEFAULT_REALTIME, Fleet, FleetSpec
+from minifab.agents.runtime.defaults import DEFAULT_REALTIME
+from minifab.agents.runtime.launcher import Fleet, FleetSpec
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.loader import bundled_layout, load_layout
 

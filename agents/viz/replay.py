@@ -17,6 +17,9 @@ from minifab.agents.recording import Header, State, merge_recordings
 from minifab.layouts.geometry import footprint_corners
 from minifab.layouts.model import Layout
 
+#: Resolution and width of animations: 1050 px wide, labels readable (issue 15).
+GIF_DPI = 100.0
+GIF_WIDTH_IN = 10.5
 #: Seconds of path drawn behind each courier in an animation.
 TRAIL_S = 2.0
 
@@ -44,9 +47,14 @@ def sample(files: list[str], layout: Layout, *, fps: float, speed: float, max_fr
            path_step: float = 0.002) -> Replay:
     """Replay ``files`` through an Auditor, taking a `Frame` every ``speed / fps`` seconds of run."""
     t0, t1 = math.inf, -math.inf
+    first_state: dict[str, float] = {}
     for record in merge_recordings(files):  # first pass: the time span (two passes keep memory bounded)
         if not isinstance(record, Header):
             t0, t1 = min(t0, record.t), max(t1, record.t)
+            if isinstance(record, State):
+                first_state.setdefault(record.courier, record.t)
+    if first_state:
+        t0 = max(first_state.values())  # frames start once every courier has a state: no empty first frame
     if t0 > t1:
         raise InputError(f"{files[0]}: the recording has no records after its header: nothing to replay")
     records = merge_recordings(files)
@@ -108,7 +116,7 @@ def _figure(layout: Layout, dpi: float, width_in: float):
     return plt.subplots(figsize=(width_in, height_in), dpi=dpi)
 
 
-def _draw_platen(ax, layout: Layout) -> dict:
+def _draw_platen(ax, layout: Layout, *, labels: bool = False, scale: float = 1.0) -> dict:
     from matplotlib.patches import Polygon as PolygonPatch
     from matplotlib.patches import Rectangle
 
@@ -116,14 +124,17 @@ def _draw_platen(ax, layout: Layout) -> dict:
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor="0.93", edgecolor="0.65", lw=0.6, zorder=0))
     tints = {}
     for area in layout.areas:
-        ax.add_patch(PolygonPatch(np.asarray(area.polygon), closed=True, facecolor="none", edgecolor="0.45",
-                                  lw=0.6, zorder=1))
+        ax.add_patch(PolygonPatch(np.asarray(area.polygon), closed=True, facecolor="none", edgecolor="0.55",
+                                  lw=0.5, ls=":", zorder=1))
         tint = PolygonPatch(np.asarray(area.polygon), closed=True, facecolor="none", edgecolor="none", alpha=0.22,
                             zorder=1)
         ax.add_patch(tint)
         tints[area.id] = tint
     for station in layout.stations:
-        ax.plot(station.pose[0], station.pose[1], "s", color="0.4", ms=2.5, zorder=2)
+        ax.plot(station.pose[0], station.pose[1], "s", color="0.3", ms=2.5 * scale, zorder=2)
+        if labels:
+            ax.annotate(station.id, (station.pose[0], station.pose[1]), textcoords="offset points",
+                        xytext=(0, -4 * scale), ha="center", va="top", fontsize=5.5 * scale, color="0.25", zorder=2)
     x0, y0, x1, y1 = layout.platen.bounds
     pad = 0.02 * max(x1 - x0, y1 - y0)
     ax.set_xlim(x0 - pad, x1 + pad)
@@ -134,8 +145,9 @@ def _draw_platen(ax, layout: Layout) -> dict:
     return tints
 
 
-def write_animation(replay: Replay, layout: Layout, out: str | Path, *, fps: float, dpi: float = 72,
-                    width_in: float = 6.0) -> Path:
+def write_animation(replay: Replay, layout: Layout, out: str | Path, *, fps: float, dpi: float = GIF_DPI,
+                    width_in: float = GIF_WIDTH_IN, progress=None) -> Path:
+    """Write the GIF; ``progress(done, total)`` is called after each frame."""
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.patches import Polygon as PolygonPatch
 
@@ -146,15 +158,21 @@ def write_animation(replay: Replay, layout: Layout, out: str | Path, *, fps: flo
     names = list(replay.header.couriers) or sorted({n for f in replay.frames for n in f.poses})
     colours = _colours(names)
     fig, ax = _figure(layout, dpi, width_in)
-    tints = _draw_platen(ax, layout)
+    scale = max(1.0, width_in / 6.0)  # text and lines grow with the picture
+    tints = _draw_platen(ax, layout, labels=scale > 1.0, scale=scale)
     footprint = layout.courier.footprint
+    label_dy = 0.5 * math.hypot(*footprint) + 0.005
     bodies, trails, labels = {}, {}, {}
     for name in names:
         bodies[name] = ax.add_patch(PolygonPatch(np.zeros((4, 2)), closed=True, facecolor=colours[name],
                                                  edgecolor="k", lw=0.8, zorder=4, visible=False))
-        (trails[name],) = ax.plot([], [], "-", color=colours[name], lw=0.8, alpha=0.7, zorder=3)
-        labels[name] = ax.text(0, 0, name, fontsize=6, ha="center", va="center", zorder=5, visible=False)
-    title = ax.set_title("", fontsize=8)
+        # paths: thick, solid, in the courier's colour (area outlines are thin, grey and dotted)
+        (trails[name],) = ax.plot([], [], "-", color=colours[name], lw=2.2 * scale, alpha=0.75, zorder=3,
+                                  solid_capstyle="round")
+        labels[name] = ax.text(0, 0, name, fontsize=7 * scale, fontweight="bold", ha="center", va="bottom",
+                               zorder=5, visible=False, color=colours[name],
+                               bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
+    title = ax.set_title("", fontsize=8 * scale)
     history: dict[str, list[tuple[float, float, float]]] = {name: [] for name in names}
     trail_frames = max(1, round(TRAIL_S * fps))
 
@@ -178,7 +196,7 @@ def write_animation(replay: Replay, layout: Layout, out: str | Path, *, fps: flo
             flagged = name in frame.flagged
             body.set_edgecolor("red" if flagged else "k")
             body.set_linewidth(2.0 if flagged else 0.8)
-            labels[name].set_position((pose[0], pose[1]))
+            labels[name].set_position((pose[0], pose[1] + label_dy))
             labels[name].set_visible(True)
             points = history[name]
             points.append(pose)
@@ -189,7 +207,8 @@ def write_animation(replay: Replay, layout: Layout, out: str | Path, *, fps: flo
         return []
 
     animation = FuncAnimation(fig, draw, frames=len(replay.frames), blit=False, repeat=False)
-    animation.save(str(out), writer=PillowWriter(fps=fps), dpi=dpi)
+    animation.save(str(out), writer=PillowWriter(fps=fps), dpi=dpi,
+                   progress_callback=(lambda i, n: progress(i + 1, n)) if progress is not None else None)
     plt.close(fig)
     return out
 

@@ -2,20 +2,16 @@
 blocks its ≤ 4 neighbours), with every courier a voter and with a committee of 5 voters (docs/fleet-sim.md, "Voter
 committee"). Density decides the waits: 50 couriers flow on a 24 × 24 grid (waits of seconds) but jam a 16 × 16 one
 (waits of minutes), so the long runs use the 24 × 24 grid. The one-hour run of issue 6 takes about a quarter of an
-hour and is opt-in (``MINIFAB_SLOW=1``); the suite runs the same configuration for 5 simulated minutes."""
+hour and carries the ``slow`` marker (``pytest -m slow``; `.ci/run` runs it after the default suite); the suite runs
+the same configuration for 5 simulated minutes."""
 
 from __future__ import annotations
-
-import os
 
 import pytest
 
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
 from minifab.layouts.generators import grid_toml
 from minifab.layouts.loader import load_layout
-
-slow = pytest.mark.skipif(not os.environ.get("MINIFAB_SLOW"), reason="one simulated hour of 50 couriers takes about "
-                          "15 min (docs/fleet-sim.md, \"Limits\"); set MINIFAB_SLOW=1")
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +65,7 @@ def test_fifty_couriers_five_minutes_on_a_wide_grid(wide_grid):
     assert summary["deadlocks_resolved"] >= summary["deadlocks_detected"] - summary["couriers"]
 
 
-@slow
+@pytest.mark.slow  # about 15 min: .ci/run runs it after the default suite
 def test_fifty_couriers_one_hour(wide_grid):
     """Issue 6: 50 couriers, one simulated hour, committee of 5 voters, 24 × 24 grid (docs/fleet-sim.md, "Limits",
     for the measured figures)."""

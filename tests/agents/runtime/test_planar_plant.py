@@ -16,9 +16,10 @@ from minifab.agents.brain.actions import RequestAreas
 from minifab.agents.brain.plant import plant_courier_brain
 from minifab.agents.monitor.auditor import AuditGeometry, Auditor
 from minifab.agents.planning.missions import ScriptedMissions
-from minifab.agents.runtime.agent import DEFAULT_PLANT, AgentSettings, agent_command
 from minifab.agents.runtime.agent import Agent as CourierAgent
+from minifab.agents.runtime.agent import AgentSettings, agent_command
 from minifab.agents.runtime.control_loop import ControlLoop, PlanarPlant
+from minifab.agents.runtime.defaults import DEFAULT_PLANT
 from minifab.control.plant import PlantConfig, derated_envelope
 from minifab.control.plant_sim import SampledDataGuard
 from minifab.layouts.loader import bundled_layout, load_layout, parse_layout
