@@ -34,7 +34,7 @@ from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError
 from minifab.control.fast_ladder import fast_rungs, figure_of_merit, linear_field
 from minifab.control.field import design_field, make_field
-from minifab.control.inward import monotone_inward_infimum
+from minifab.control.inward import monotone_inward_infimum, theta_face_infimum
 from minifab.control.params import DEFAULT_PARAMS, ControllerParams
 
 __all__ = [
@@ -376,14 +376,20 @@ def _sup_speed(domain: ConvexDomain, field, V: np.ndarray,
 def _fit_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float, speed: float, point,
                samples: int = EDGE_SAMPLES):
     """Largest scale s ≤ 1 of the field's V* with sup_𝒫 ‖v̂‖_V ≤ margin (the speed grows with s), by bisection."""
+    return _bisect_scale(field, lambda trial: _sup_speed(domain, trial, V, samples), margin, speed, point, 40)
+
+
+def _bisect_scale(field, sup, margin: float, speed: float, point, steps: int):
+    """(scale, field, sup, argmax) for the largest scale s ≤ 1 of the field's V* whose ``sup(field.scaled(s))`` meets
+    ``margin`` (the speed grows with s), by ``steps`` bisection steps; ``speed``/``point`` are the unscaled field's."""
     if speed <= margin:
         return 1.0, field, speed, point
     lo, hi = 0.0, 1.0
     best = None
-    for _ in range(40):
+    for _ in range(steps):
         mid = 0.5 * (lo + hi)
         trial = field.scaled(mid)
-        s, p = _sup_speed(domain, trial, V, samples)
+        s, p = sup(trial)
         if s <= margin:
             lo, best = mid, (mid, trial, s, p)
         else:
@@ -410,20 +416,7 @@ def _fit_rung_speed(domain: ConvexDomain, field, V: np.ndarray, margin: float):
         return float(pair.max()), tuple(float(c) for c in X[i])
 
     speed, point = sup(field)
-    if speed <= margin:
-        return 1.0, field, speed, point
-    lo, hi, best = 0.0, 1.0, None
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        trial = field.scaled(mid)
-        s, p = sup(trial)
-        if s <= margin:
-            lo, best = mid, (mid, trial, s, p)
-        else:
-            hi = mid
-    if best is None:
-        raise CertificationError("(3)", f"no scale of V* brings sup ‖v̂‖_V below {margin:g} (found {speed:.3g})")
-    return best
+    return _bisect_scale(field, sup, margin, speed, point, 30)
 
 
 def _sup_euclidean_speed(domain: ConvexDomain, field) -> float:
@@ -484,14 +477,9 @@ def _inward_infimum(domain: ConvexDomain, field, slab: float) -> tuple[float, in
             bound = float(vals[m]) - lipschitz * step / 2
             if bound < worst:
                 worst, worst_face, worst_point = bound, i, tuple(float(c) for c in X[m])
-    nface = len(domain.polygon)
-    lo, hi = domain.theta
-    for face, theta_edge in ((nface, lo), (nface + 1, hi)):
-        inner = theta_edge + slab if face == nface else theta_edge - slab
-        vals = [domain.normals[face][2] * field.axis_velocity(2, th - goal[2]) for th in (theta_edge, inner)]
-        if min(vals) < worst:
-            worst, worst_face = min(vals), face
-            worst_point = (float(goal[0]), float(goal[1]), float(theta_edge if vals[0] <= vals[1] else inner))
+    value, face, point = theta_face_infimum(domain, field, slab)
+    if value < worst:
+        return value, face, point
     return worst, worst_face, worst_point
 
 

@@ -18,7 +18,10 @@ import math
 
 import numpy as np
 
-__all__ = ["INITIAL_CELLS", "MAX_CELLS", "REFINEMENTS", "ROWS", "clip_halfplane", "monotone_inward_infimum"]
+__all__ = [
+    "INITIAL_CELLS", "MAX_CELLS", "REFINEMENTS", "ROWS", "clip_halfplane", "monotone_inward_infimum",
+    "theta_face_infimum",
+]
 
 #: Cells along each edge before refinement.
 INITIAL_CELLS = 512
@@ -193,7 +196,6 @@ def monotone_inward_infimum(domain, field, slab: float) -> tuple[float, int, tup
     point : tuple of 3 float
         The state where it was found.
     """
-    goal = np.asarray(field.goal, dtype=float)
     worst, worst_face, worst_point = math.inf, -1, ()
     nface = len(domain.polygon)
     for i in range(nface):
@@ -202,7 +204,34 @@ def monotone_inward_infimum(domain, field, slab: float) -> tuple[float, int, tup
             value = sampled
         if value < worst:
             worst, worst_face, worst_point = value, i, point
+    value, face, point = theta_face_infimum(domain, field, slab)
+    if value < worst:
+        return value, face, point
+    return worst, worst_face, worst_point
+
+
+def theta_face_infimum(domain, field, slab: float) -> tuple[float, int, tuple[float, ...]]:
+    """Exact minimum of l_iᵀv̂ over the slabs of the two θ faces of (21): v̂_θ is monotone in θ, so the ends of each
+    slab bound it.
+
+    Parameters
+    ----------
+    domain : ConvexDomain
+        The domain 𝒫; its θ faces are the last two faces.
+    field : object
+        A separable field with ``goal`` and ``axis_velocity(j, e)``.
+    slab : float
+        The slab width b (rad on the θ faces).
+
+    Returns
+    -------
+    tuple of (float, int, tuple of float)
+        The minimum, its face index and a point where it is reached (x, y of the goal).
+    """
+    goal = field.goal
+    nface = len(domain.polygon)
     lo, hi = domain.theta
+    worst, worst_face, worst_point = math.inf, -1, ()
     for face, theta_edge in ((nface, lo), (nface + 1, hi)):
         inner = theta_edge + slab if face == nface else theta_edge - slab
         vals = [domain.normals[face][2] * field.axis_velocity(2, th - goal[2]) for th in (theta_edge, inner)]
