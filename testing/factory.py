@@ -13,14 +13,12 @@ an agent's life-cycle line or a telemetry record (`minifab.testing.telemetry`), 
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import shutil
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from minifab.testing.assertions import CHECKS, assert_clean
+from minifab.testing.handle import FactoryHandle
 from minifab.testing.layouts import resolve_layout
 
 __all__ = ["DEFAULT_TIMEOUT", "Factory"]
@@ -30,7 +28,7 @@ T = TypeVar("T")
 DEFAULT_TIMEOUT = 120.0
 
 
-class Factory:
+class Factory(FactoryHandle):
     """The handle of a real factory under test; build it through the ``minifab_factory`` fixture.
 
     ``layout``: the default layout (from the ``minifab_layout`` marker), ``workdir``: the run folder, ``plant``:
@@ -42,34 +40,16 @@ class Factory:
     def __init__(self, *, workdir: Path, layout: str | Path | None = None, plant: str = "planar",
                  expect: Iterable[str] = (), keep: bool = False, base: Path | None = None,
                  origin: str = "the test") -> None:
-        self.workdir = Path(workdir)
-        self.base = base
-        self.origin = origin
-        self.layout_spec = layout
+        super().__init__(workdir=workdir, layout=layout, expect=expect, keep=keep, base=base, origin=origin)
         self.plant = plant
-        self.keep = keep
-        self.expected: set[str] = set()
-        self.expect(*expect)
         self.fleet: Any = None
         self.watch: Any = None
         self.relays: Any = None  # `minifab.testing.relays.Relays` between the couriers
-        self.summary: dict[str, Any] | None = None
         self.missions: dict[str, list[str]] | None = None
         self._began = 0.0
         self._finished = False
-        self._checked = False
 
     # --- set-up -------------------------------------------------------------------------------------------
-    def expect(self, *checks: str) -> Factory:
-        """Say that the run will fail these checks of the auditor (``area_violations``, ``collisions``,
-        ``reservation_overlaps``, ``stuck``): the audit then fails the test only if one of them is *not* found."""
-        unknown = set(checks) - set(CHECKS)
-        if unknown:
-            raise ValueError(f"expect({', '.join(sorted(unknown))}): not a check of the auditor; the checks are "
-                             f"{', '.join(CHECKS)}")
-        self.expected.update(checks)
-        return self
-
     @property
     def ids(self) -> list[str]:
         """The couriers, once started."""
@@ -314,16 +294,7 @@ class Factory:
             summary["recording"] = str(merged)
             summary["layout"] = str(fleet.spec.layout)
             self.summary = summary
-        if check and self.summary is not None and not self._checked:
-            self._checked = True
-            assert_clean(self.summary, expect=self.expected)
-        return self.summary
-
-    def cleanup(self, failed: bool) -> None:
-        """Remove the run folder unless the test failed or the folder is to be kept."""
-        if not failed and not self.keep:
-            with contextlib.suppress(OSError):
-                shutil.rmtree(self.workdir)
+        return self._verdict(check)
 
 
 async def _blocking(fn: Callable[..., T], *args: Any) -> T:

@@ -10,44 +10,25 @@ layout), ``await run(seconds)`` (virtual seconds; the summary), ``missions_done`
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import shutil
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from minifab.testing.assertions import CHECKS, assert_clean
+from minifab.testing.handle import FactoryHandle
 from minifab.testing.layouts import resolve_layout
 
 __all__ = ["VirtualFactory"]
 
 
-class VirtualFactory:
+class VirtualFactory(FactoryHandle):
     """The handle of a virtual-time factory; build it through the ``minifab_virtual_factory`` fixture (the
     parameters are those of `minifab.testing.factory.Factory`, without the plant: the fleet runs ẍ = u)."""
 
     def __init__(self, *, workdir: Path, layout: str | Path | None = None, expect: Iterable[str] = (),
                  keep: bool = False, base: Path | None = None, origin: str = "the test") -> None:
-        self.workdir = Path(workdir)
-        self.origin = origin
-        self.layout_spec = layout
-        self.base = base
-        self.keep = keep
-        self.expected: set[str] = set()
-        self.expect(*expect)
-        self.summary: dict[str, Any] | None = None
+        super().__init__(workdir=workdir, layout=layout, expect=expect, keep=keep, base=base, origin=origin)
         self._plan: dict[str, Any] | None = None
         self._sims: list[Any] = []
-        self._checked = False
-
-    def expect(self, *checks: str) -> VirtualFactory:
-        """As `minifab.testing.factory.Factory.expect`."""
-        unknown = set(checks) - set(CHECKS)
-        if unknown:
-            raise ValueError(f"expect({', '.join(sorted(unknown))}): not a check of the auditor; the checks are "
-                             f"{', '.join(CHECKS)}")
-        self.expected.update(checks)
-        return self
 
     async def start(self, couriers: int | None = None, *, starts: Mapping[str, str] | None = None,
                     missions: Mapping[str, Sequence[str]] | None = None, seed: int | None = None,
@@ -118,13 +99,4 @@ class VirtualFactory:
 
     def finish(self, check: bool = True) -> dict[str, Any] | None:
         """The last run's summary; with ``check``, `assert_clean` with the expected checks (None if never run)."""
-        if check and self.summary is not None and not self._checked:
-            self._checked = True
-            assert_clean(self.summary, expect=self.expected)
-        return self.summary
-
-    def cleanup(self, failed: bool) -> None:
-        """Remove the run folder unless the test failed or the folder is to be kept."""
-        if not failed and not self.keep:
-            with contextlib.suppress(OSError):
-                shutil.rmtree(self.workdir)
+        return self._verdict(check)
