@@ -17,11 +17,11 @@ PROJECT = Path(__file__).parents[2] / "docs" / "examples" / "user-project"
 
 
 def test_the_example_project_passes_with_two_xdist_workers(pytester):
-    """Two of its tests at once, one per worker (the third, with a kill and a restart, runs alone below: under two
+    """Two of its tests at once, one per worker (the kill-and-restart ones run alone below: under two
     factories at once on 2 cores its restarted fleet can meet the brain's known liveness gap, docs/testing.md)."""
     shutil.copytree(PROJECT, pytester.path, dirs_exist_ok=True)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-n", "2", "-rA", "--minifab-plant", "ideal",
-                                            "-k", "not killed", timeout=500)
+                                            "-k", "not killed and not restart", timeout=500)
     text = result.stdout.str()
     assert result.parseoutcomes().get("passed") == 2, text[-6000:]
     assert "2 workers [2 items]" in text
@@ -30,6 +30,8 @@ def test_the_example_project_passes_with_two_xdist_workers(pytester):
 
 
 def test_the_example_projects_kill_and_restart_test_passes(pytester):
+    """The kill-and-restart test (alone). The project's test that then waits for every mission is marked xfail there
+    (a known liveness gap of the brain, issue 16) and is not run here: an xfail proves nothing and can cost 2 min."""
     shutil.copytree(PROJECT, pytester.path, dirs_exist_ok=True)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-rA", "-k", "killed", timeout=500)
     text = result.stdout.str()
