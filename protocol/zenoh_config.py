@@ -12,10 +12,12 @@ Two set-ups (see docs/transport.md):
 from __future__ import annotations
 
 import json
+import random
 import re
 import socket
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import zenoh
 
@@ -27,10 +29,12 @@ __all__ = [
     "SessionSettings",
     "build_config",
     "check_endpoint",
+    "ephemeral_port_range",
     "free_ports",
     "loopback_endpoint",
     "loopback_mesh",
     "parse_endpoints",
+    "port_is_free",
 ]
 
 ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/\S+$")
@@ -115,8 +119,54 @@ def loopback_mesh(ports: Sequence[int], index: int) -> SessionSettings:
     )
 
 
-def free_ports(count: int) -> list[int]:
-    """``count`` distinct TCP ports free on 127.0.0.1 now (bound then released, so not guaranteed later)."""
+#: Where Linux keeps the range it draws the local port of an outgoing connection (and of a bind to port 0) from.
+EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+#: The lowest port `free_ports` hands out (below are well-known and registered services).
+LOWEST_LISTEN_PORT = 10000
+
+
+def ephemeral_port_range(path: Path = EPHEMERAL_RANGE_FILE) -> tuple[int, int]:
+    """The kernel's ephemeral port range (Linux's default 32768–60999 where it cannot be read)."""
+    try:
+        low, high = (int(part) for part in path.read_text().split())
+    except (OSError, ValueError):
+        return 32768, 60999
+    return low, high
+
+
+def free_ports(count: int, *, rng: random.Random | None = None) -> list[int]:
+    """``count`` distinct TCP ports free on 127.0.0.1 now, for listeners started a moment later.
+
+    They are drawn outside the kernel's ephemeral range, so no outgoing connection (whose local port comes from
+    that range, e.g. a peer's connect retry) can take one before its listener binds it; a bind to port 0 would
+    draw from that very range. Each is checked by binding it; a port in use is skipped. Where the ephemeral range
+    leaves no room, falls back to ports the kernel picks."""
+    low, high = ephemeral_port_range()
+    outside = [*range(LOWEST_LISTEN_PORT, min(low, 65536)), *range(max(high + 1, LOWEST_LISTEN_PORT), 65536)]
+    if len(outside) < 16 * count:
+        return _kernel_picked_ports(count)
+    rng = rng or random.SystemRandom()
+    chosen: list[int] = []
+    for port in rng.sample(outside, min(len(outside), 64 * count)):
+        if port_is_free(port):
+            chosen.append(port)
+            if len(chosen) == count:
+                return chosen
+    return _kernel_picked_ports(count)
+
+
+def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether a TCP socket can bind ``host:port`` now (bound, then released at once)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def _kernel_picked_ports(count: int) -> list[int]:
+    """``count`` ports the kernel picks (bound to port 0 together, then released)."""
     sockets: list[socket.socket] = []
     try:
         for _ in range(count):

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import itertools
 import os
-import socket
 import threading
+
+from minifab.protocol.zenoh_config import port_is_free
 
 __all__ = ["BASE_PORT", "SPAN", "PortError", "factory_ports", "worker_index"]
 
@@ -30,15 +31,6 @@ def worker_index(worker: str | None = None) -> int:
     return int(digits) % 20 if digits.isdigit() else 0
 
 
-def _free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def factory_ports(count: int, worker: str | None = None) -> list[int]:
     """``count`` distinct ports from this worker's range [BASE_PORT + i·SPAN, BASE_PORT + (i+1)·SPAN), free now,
     taken round-robin (a port handed out is not handed out again for SPAN draws)."""
@@ -49,7 +41,7 @@ def factory_ports(count: int, worker: str | None = None) -> list[int]:
         cursor = _cursor.setdefault(index, itertools.count((os.getpid() * 7) % SPAN))
         for _ in range(SPAN):
             port = low + next(cursor) % SPAN
-            if port not in ports and _free(port):
+            if port not in ports and port_is_free(port):
                 ports.append(port)
                 if len(ports) == count:
                     return ports

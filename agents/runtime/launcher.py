@@ -29,7 +29,7 @@ from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import courier_ids, start_places
 from minifab.agents.runtime.agent import agent_command
 from minifab.agents.runtime.defaults import DEFAULT_PLANT
-from minifab.agents.runtime.supervisor import Child, Supervisor
+from minifab.agents.runtime.supervisor import EXITED, Child, ChildExited, Supervisor
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.loader import load_layout
 from minifab.layouts.model import Layout
@@ -183,8 +183,14 @@ class Fleet:
 
     def go(self, timeout: float = 180.0) -> None:
         """The start gate: once every courier holds its start area, let them all move."""
-        self.wait_for(lambda: all(self.seen(c, "placed") for c in self.ids), timeout,
-                      "every courier to hold its start area")
+        def placed() -> bool:
+            for cid in self.ids:
+                if not self.seen(cid, "placed") and self.seen(cid, EXITED, self.procs[cid].lives):
+                    raise ChildExited(f"{cid} exited before it held its start area (run folder {self.workdir}); "
+                                      f"stderr: {self.procs[cid].log_tail()}")
+            return all(self.seen(c, "placed") for c in self.ids)
+
+        self.wait_for(placed, timeout, "every courier to hold its start area")
         for cid in self.ids:
             self.send(cid, "go")
         self.wait_started(timeout)
@@ -206,7 +212,16 @@ class Fleet:
         """Block until ``predicate()`` holds, re-checked on every event line of any process; TimeoutError,
         InterruptedError once `cancel` is set."""
         self.supervisor.wait_until(predicate, timeout, what, describe=lambda: (
-            f"timed out after {timeout:g} s waiting for {what} (run folder {self.workdir})"))
+            f"timed out after {timeout:g} s waiting for {what} (run folder {self.workdir}); {self.status()}"))
+
+    def status(self) -> str:
+        """One line per process: alive or not, its life and its last few events (for a timeout's message)."""
+        lines = []
+        for name, proc in self.procs.items():
+            last = [e.get("event") for e in proc.events[-4:]]
+            lines.append(f"{name}: {'running' if proc.alive() else 'not running'}, life {proc.lives}, last events "
+                         f"{last}")
+        return "processes: " + "; ".join(lines)
 
     def wait_started(self, timeout: float = 120.0, names: Sequence[str] | None = None) -> None:
         """Every agent of ``names`` (default: all) reported ``started`` in its current life."""

@@ -56,3 +56,20 @@ def test_bad_endpoints_are_refused():
     with pytest.raises(EndpointError, match="--connect"):
         parse_endpoints(["tcp/127.0.0.1:1,nonsense"], "--connect")
     assert parse_endpoints(["tcp/127.0.0.1:1,tcp/127.0.0.1:2"], "x") == ("tcp/127.0.0.1:1", "tcp/127.0.0.1:2")
+
+
+def test_free_ports_lie_outside_the_ephemeral_range_and_are_free(tmp_path):
+    """Listening ports are never drawn from the range outgoing connections take their own ports from."""
+    import random
+
+    from minifab.protocol.zenoh_config import ephemeral_port_range, free_ports, port_is_free
+
+    low, high = ephemeral_port_range()
+    ports = free_ports(12, rng=random.Random(5))
+    assert len(set(ports)) == 12
+    assert all(not low <= p <= high and p >= 10000 and port_is_free(p) for p in ports)
+    odd = tmp_path / "range"
+    odd.write_text("garbage\n")
+    assert ephemeral_port_range(odd) == (32768, 60999)
+    odd.write_text("40000\t50000\n")
+    assert ephemeral_port_range(odd) == (40000, 50000)
