@@ -10,8 +10,6 @@ radius) is certified for A's controller. Rules and formulas: docs/layout-format.
 
 from __future__ import annotations
 
-import math
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -38,6 +36,16 @@ from minifab.layouts.model import (
     Station,
     Transition,
     certified,
+)
+from minifab.layouts.validation import (
+    MAX_DWELL,
+    MAX_FOOTPRINT,
+    PLATEN_EXTENT,
+    finite,
+    parse_toml_text,
+    read_text_file,
+    shown,
+    theta_problem,
 )
 
 __all__ = [
@@ -83,7 +91,12 @@ class _Problems:
 
 # --- value readers ------------------------------------------------------------------------------------------------
 def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    return finite(value)
+
+
+def _on_platen(values: list[float]) -> bool:
+    """Whether every coordinate lies within the platen extent (±PLATEN_EXTENT m)."""
+    return all(abs(v) <= PLATEN_EXTENT for v in values)
 
 
 def _numbers(value: Any, count: int | None = None) -> list[float] | None:
@@ -97,22 +110,25 @@ def _numbers(value: Any, count: int | None = None) -> list[float] | None:
 def _unknown_keys(problems: _Problems, place: str, table: Mapping, allowed: set[str]) -> None:
     for key in table:
         if key not in allowed:
-            problems.add(place, f"unknown key {key!r} (allowed: {', '.join(sorted(allowed))})")
+            problems.add(place, f"unknown key {shown(key)} (allowed: {', '.join(sorted(allowed))})")
 
 
 def _read_range(problems: _Problems, place: str, value: Any) -> tuple[float, float] | None:
     pair = _numbers(value, 2)
     if pair is None or not pair[0] < pair[1]:
-        problems.add(place, f"must be [min, max] with min < max, two finite numbers, got {value!r}")
+        problems.add(place, f"must be [min, max] with min < max, two finite numbers, got {shown(value)}")
         return None
     return (pair[0], pair[1])
 
 
 def _read_polygon(problems: _Problems, place: str, value: Any) -> tuple[tuple[float, float], ...] | None:
     if not isinstance(value, list) or not all(_numbers(p, 2) is not None for p in value):
-        problems.add(place, f"must be a list of [x, y] pairs of finite numbers, got {value!r}")
+        problems.add(place, f"must be a list of [x, y] pairs of finite numbers, got {shown(value)}")
         return None
     points = [(float(p[0]), float(p[1])) for p in value]
+    if not _on_platen([c for p in points for c in p]):
+        problems.add(place, f"vertices must lie within ±{PLATEN_EXTENT:g} m of the origin (the platen extent)")
+        return None
     if len(points) >= 2 and points[0] == points[-1]:
         points = points[:-1]
     problem = geo.polygon_problem(points)
@@ -145,7 +161,7 @@ def _read_array_of_tables(problems: _Problems, data: Mapping, key: str) -> list[
 def _read_id(problems: _Problems, place: str, table: Mapping) -> str | None:
     value = table.get("id")
     if not isinstance(value, str) or not value.strip():
-        problems.add(place, f"'id' must be a non-empty string, got {value!r}")
+        problems.add(place, f"'id' must be a non-empty string, got {shown(value)}")
         return None
     return value
 
@@ -173,11 +189,7 @@ def load_layout(path: str | Path, *, certify_goals: bool = True) -> Layout:
         If the file cannot be read or breaks any rule; its `problems` list every problem found.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise LayoutError(f"{path}: cannot read layout file: {error.strerror or error}") from None
-    return parse_layout(text, str(path), certify_goals=certify_goals)
+    return parse_layout(read_text_file(path, "layout"), str(path), certify_goals=certify_goals)
 
 
 def parse_layout(text: str, path: str = "<layout>", *, certify_goals: bool = True) -> Layout:
@@ -202,13 +214,8 @@ def parse_layout(text: str, path: str = "<layout>", *, certify_goals: bool = Tru
     LayoutError
         If the text is not TOML or breaks any rule; its `problems` list every problem found.
     """
-    problems = _Problems(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        problems.add("TOML syntax", str(error))  # the message carries "(at line L, column C)"
-        problems.raise_if_any()
-    return _Builder(data, problems, certify_goals).build()
+    data = parse_toml_text(text, path, "layout")  # a syntax error names "TOML syntax" and the line and column
+    return _Builder(data, _Problems(path), certify_goals).build()
 
 
 def _parse_courier_and_controller(
@@ -237,7 +244,7 @@ class _Builder:
         _unknown_keys(problems, "top level", data, TOP_KEYS)
         name = data.get("name")
         if not isinstance(name, str) or not name.strip():
-            problems.add("name", f"must be a non-empty string, got {name!r}")
+            problems.add("name", f"must be a non-empty string, got {shown(name)}")
             name = ""
         description = data.get("description", "")
         if not isinstance(description, str):
@@ -288,8 +295,13 @@ class _Builder:
             values = _numbers(tile, 4)
             if values is None or not (values[0] < values[2] and values[1] < values[3]):
                 self.problems.add(
-                    f"[platen] tiles[{index}]", f"must be [x0, y0, x1, y1] with x0 < x1 and y0 < y1, got {tile!r}"
+                    f"[platen] tiles[{index}]", f"must be [x0, y0, x1, y1] with x0 < x1 and y0 < y1, got {shown(tile)}"
                 )
+                continue
+            if not _on_platen(values):
+                self.problems.add(f"[platen] tiles[{index}]",
+                                  f"must lie within ±{PLATEN_EXTENT:g} m of the origin (the platen extent), "
+                                  f"got {shown(tile)}")
                 continue
             tiles.append((values[0], values[1], values[2], values[3]))
         return tiles
@@ -300,14 +312,19 @@ class _Builder:
         if "footprint" in table:
             pair = _numbers(table["footprint"], 2)
             if pair is None or not all(v > 0 for v in pair):
-                self.problems.add(
-                    "[courier] footprint", f"must be [width, depth], two positive numbers, got {table['footprint']!r}"
-                )
+                self.problems.add("[courier] footprint",
+                                  f"must be [width, depth], two positive numbers, got {shown(table['footprint'])}")
+            elif not all(v <= MAX_FOOTPRINT for v in pair):
+                self.problems.add("[courier] footprint", f"sides must be at most {MAX_FOOTPRINT:g} m, got {pair}")
             else:
                 footprint = (pair[0], pair[1])
         theta = DEFAULT_THETA
         if "theta" in table:
             theta = _read_range(self.problems, "[courier] theta", table["theta"]) or DEFAULT_THETA
+            problem = theta_problem(theta)
+            if problem is not None:
+                self.problems.add("[courier] theta", problem)
+                theta = DEFAULT_THETA
         controller = self.data.get("controller")
         if controller is not None and not isinstance(controller, dict):
             self.problems.add("[controller]", "must be a table")
@@ -322,7 +339,7 @@ class _Builder:
         for key, default in (("margin", DEFAULT_TRANSITION_MARGIN), ("theta_margin", DEFAULT_THETA_MARGIN)):
             value = table.get(key, default)
             if not _is_number(value) or value <= 0:
-                self.problems.add(f"[transitions] {key}", f"must be a positive number, got {value!r}")
+                self.problems.add(f"[transitions] {key}", f"must be a positive number, got {shown(value)}")
                 value = default
             values.append(float(value))
         return values[0], values[1]
@@ -336,7 +353,7 @@ class _Builder:
             self.problems.add("[[area]]", "a layout needs at least one area")
         for index, table in enumerate(raw_areas):
             area_id = _read_id(self.problems, f"area #{index + 1}", table)
-            place = f"area {area_id!r}" if area_id else f"area #{index + 1}"
+            place = f"area {shown(area_id)}" if area_id else f"area #{index + 1}"
             _unknown_keys(self.problems, place, table, AREA_KEYS)
             if area_id is not None:
                 if area_id in seen:
@@ -392,13 +409,20 @@ class _Builder:
             self.problems.add(place, f"eroded domain rejected: {error}")
             return None
 
+    def _area_ids(self) -> set[str]:
+        """The ids the `[[area]]` tables declare (string ids only: the others are reported by `_areas`)."""
+        raw = self.data.get("area", [])
+        if not isinstance(raw, list):
+            return set()
+        return {t["id"] for t in raw if isinstance(t, dict) and isinstance(t.get("id"), str)}
+
     def _stations(self, areas: dict[str, Area]) -> list[Station]:
         stations: list[Station] = []
         seen: set[str] = set()
-        area_ids = {t.get("id") for t in _read_array_of_tables(self.problems, self.data, "area")}
+        area_ids = self._area_ids()
         for index, table in enumerate(_read_array_of_tables(self.problems, self.data, "station")):
             station_id = _read_id(self.problems, f"station #{index + 1}", table)
-            place = f"station {station_id!r}" if station_id else f"station #{index + 1}"
+            place = f"station {shown(station_id)}" if station_id else f"station #{index + 1}"
             _unknown_keys(self.problems, place, table, STATION_KEYS)
             ok = station_id is not None
             if station_id is not None:
@@ -409,34 +433,40 @@ class _Builder:
             pose = _numbers(table.get("pose"), 3)
             if pose is None:
                 self.problems.add(
-                    f"{place} pose", f"must be [x, y, θ], three finite numbers, got {table.get('pose')!r}"
+                    f"{place} pose", f"must be [x, y, θ], three finite numbers, got {shown(table.get('pose'))}"
                 )
                 ok = False
+            elif not _on_platen(pose[:2]):
+                self.problems.add(f"{place} pose",
+                                  f"x, y must lie within ±{PLATEN_EXTENT:g} m of the origin (the platen extent)")
+                ok = False
             dwell = table.get("dwell", 0.0)
-            if not _is_number(dwell) or dwell < 0:
-                self.problems.add(f"{place} dwell", f"must be a number of seconds ≥ 0, got {dwell!r}")
+            if not _is_number(dwell) or not 0 <= dwell <= MAX_DWELL:
+                self.problems.add(f"{place} dwell", f"must be a number of seconds ≥ 0 and ≤ {MAX_DWELL:g}, "
+                                  f"got {shown(dwell)}")
                 ok = False
             area_id = table.get("area")
             if not isinstance(area_id, str):
-                self.problems.add(f"{place} area", f"must name an area, got {area_id!r}")
+                self.problems.add(f"{place} area", f"must name an area, got {shown(area_id)}")
                 continue
             if area_id not in area_ids:
-                self.problems.add(f"{place} area", f"unknown area {area_id!r}")
+                self.problems.add(f"{place} area", f"unknown area {shown(area_id)}")
                 continue
             if not ok or area_id not in areas:
                 continue  # the area itself is broken (reported there)
             area = areas[area_id]
             x = (pose[0], pose[1], pose[2])
             if not area.shape.covers(Point(x[0], x[1])):
-                self.problems.add(place, f"pose {list(x)} lies outside its area {area_id!r}")
+                self.problems.add(place, f"pose {list(x)} lies outside its area {shown(area_id)}")
                 continue
             if not area.theta[0] < x[2] < area.theta[1]:
-                self.problems.add(place, f"pose θ = {x[2]:g} is outside area {area_id!r}'s θ range {list(area.theta)}")
+                self.problems.add(place, f"pose θ = {x[2]:g} is outside area {shown(area_id)}'s θ range "
+                                  f"{list(area.theta)}")
                 continue
             if area.domain.margin(x) <= 0.0:
                 self.problems.add(
                     place,
-                    f"the footprint at pose {list(x)} leaves its area {area_id!r}: the reference point must "
+                    f"the footprint at pose {list(x)} leaves its area {shown(area_id)}: the reference point must "
                     f"lie inside the eroded domain (margin {area.domain.margin(x):.4g} m)",
                 )
                 continue
@@ -445,7 +475,7 @@ class _Builder:
 
     def _oneways(self, areas: dict[str, Area]) -> list[tuple[str, str]]:
         oneways: list[tuple[str, str]] = []
-        area_ids = {t.get("id") for t in _read_array_of_tables(self.problems, self.data, "area")}
+        area_ids = self._area_ids()
         for index, table in enumerate(_read_array_of_tables(self.problems, self.data, "oneway")):
             place = f"oneway #{index + 1}"
             _unknown_keys(self.problems, place, table, ONEWAY_KEYS)
@@ -453,15 +483,15 @@ class _Builder:
             bad = False
             for key, value in zip(("from", "to"), ends, strict=True):
                 if not isinstance(value, str):
-                    self.problems.add(f"{place} {key}", f"must name an area, got {value!r}")
+                    self.problems.add(f"{place} {key}", f"must name an area, got {shown(value)}")
                     bad = True
                 elif value not in area_ids:
-                    self.problems.add(f"{place} {key}", f"unknown area {value!r}")
+                    self.problems.add(f"{place} {key}", f"unknown area {shown(value)}")
                     bad = True
             if bad:
                 continue
             if ends[0] == ends[1]:
-                self.problems.add(place, f"from and to are the same area {ends[0]!r}")
+                self.problems.add(place, f"from and to are the same area {shown(ends[0])}")
                 continue
             pair = (ends[0], ends[1])
             if pair in oneways:
@@ -492,7 +522,7 @@ class _Builder:
                 a, b = areas[a_id], areas[b_id]
                 if shapes[a_id].intersection(shapes[b_id]).area <= TOUCH_AREA:
                     continue
-                place = f"areas {a_id!r} and {b_id!r}"
+                place = f"areas {shown(a_id)} and {shown(b_id)}"
                 centre, radius, overlap = geo.transition_goal(a.domain.polygon, b.domain.polygon)
                 lo, hi = max(a.theta[0], b.theta[0]), min(a.theta[1], b.theta[1])
                 if hi - lo < 2 * theta_margin:
@@ -540,9 +570,9 @@ class _Builder:
                     continue
                 if not nx.has_path(graph, source.area, target.area):
                     self.problems.add(
-                        f"station {target.id!r}",
-                        f"not reachable from station {source.id!r} (no chain of "
-                        f"transitions from area {source.area!r} to area {target.area!r})",
+                        f"station {shown(target.id)}",
+                        f"not reachable from station {shown(source.id)} (no chain of "
+                        f"transitions from area {shown(source.area)} to area {shown(target.area)})",
                     )
                     break
 
@@ -553,8 +583,8 @@ class _Builder:
                 cert = certified(areas[station.area].domain, station.pose, params)
             except ControlError as error:
                 self.problems.add(
-                    f"station {station.id!r}",
-                    f"pose cannot be certified as a goal of area {station.area!r}'s controller: {error}",
+                    f"station {shown(station.id)}",
+                    f"pose cannot be certified as a goal of area {shown(station.area)}'s controller: {error}",
                 )
                 continue
             done.append(Station(station.id, station.pose, station.area, station.dwell, cert))
@@ -569,7 +599,7 @@ class _Builder:
                 self.problems.add(
                     f"transition {t.source} → {t.target}",
                     f"goal {[round(g, 6) for g in t.goal]} cannot be "
-                    f"certified for area {t.source!r}'s controller: {error}",
+                    f"certified for area {shown(t.source)}'s controller: {error}",
                 )
                 continue
             done.append(Transition(t.source, t.target, t.goal, t.clearance, t.overlap, cert))

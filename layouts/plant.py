@@ -13,7 +13,9 @@ retreats) works on it unchanged; `PlantLayout.controller(certificate)` is the gu
 One certified domain per area (not one per goal, as `certify_for_plant` would give: its floor depends on the goal)
 makes the chaining conditions plain. Checked, each refusal naming the area, goal and numbers:
 
-* the area's θ range keeps motor force (the derating is positive) and the area survives the shrink;
+* the area's θ range keeps motor force (the derating is positive; the loader already refuses ranges reaching the
+  real motors' θ₀ = 1.8°, `layouts/validation.py`, so this refuses plants whose force vanishes earlier) and the
+  area survives the shrink;
 * every goal of the area certifies on its certified domain;
 * every point where a courier may be at rest in an area — its stations, the goals of its outgoing transitions (it
   waits there for the next grant) and the goals of the transitions *into* it (it is handed over there) — lies in the

@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import DomainError
+from minifab.control.motors import SKEW_ZERO
 from minifab.control.params import ControllerParams
 from minifab.control.plant import PlantConfig
 from minifab.layouts.errors import LayoutError
 from minifab.layouts.plant_table import parse_plant
 from minifab.layouts.tables import COURIER_CONTROL_KEYS, check_keys, number, parse_params, vector
+from minifab.layouts.validation import (
+    MAX_LONG_RUN_STEPS,
+    MAX_RUN_SECONDS,
+    MAX_SPEED,
+    PLATEN_EXTENT,
+    read_toml_file,
+    shown,
+    theta_problem,
+)
 
 __all__ = ["REGION_KEYS", "RUN_KEYS", "START_KEYS", "TOP_KEYS", "Scenario", "bundled_scenarios", "load_scenario",
            "read_toml", "resolve_scenario"]
@@ -21,7 +30,7 @@ __all__ = ["REGION_KEYS", "RUN_KEYS", "START_KEYS", "TOP_KEYS", "Scenario", "bun
 TOP_KEYS = {"courier", "controller", "region", "start", "run", "plant"}
 REGION_KEYS = {"polygon", "theta", "goal"}
 START_KEYS = {"x", "v"}
-RUN_KEYS = {"duration", "control_period"}
+RUN_KEYS = {"duration", "control_period", "allow_long"}
 
 
 @dataclass(frozen=True)
@@ -62,7 +71,7 @@ class Scenario:
 
 
 def read_toml(path: str | Path) -> dict:
-    """Read a TOML file; syntax errors name the file and the line.
+    """Read a TOML file (`minifab.layouts.validation.read_toml_file`); syntax errors name the file and the line.
 
     Parameters
     ----------
@@ -77,17 +86,17 @@ def read_toml(path: str | Path) -> dict:
     Raises
     ------
     LayoutError
-        If the file cannot be read or is not valid TOML.
+        If the file cannot be read (missing, a directory, too large, not UTF-8) or is not valid TOML.
     """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise LayoutError(f"{path}: cannot read: {error.strerror or error}") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise LayoutError(f"{path}: TOML syntax error: {error}") from None
+    return read_toml_file(path, "scenario")
+
+
+def _on_platen(values: tuple[float, ...], where: str) -> tuple[float, ...]:
+    """`values` (x, y[, θ]) if x and y lie within the platen extent, else a LayoutError naming `where`."""
+    if any(abs(c) > PLATEN_EXTENT for c in values[:2]):
+        raise LayoutError(f"{where}: x, y must lie within ±{PLATEN_EXTENT:g} m of the origin (the platen extent), "
+                          f"got {list(values)}")
+    return values
 
 
 def _table(doc: dict, key: str, file: str, *, required: bool) -> dict:
@@ -159,7 +168,9 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises
     ------
     LayoutError
-        At the first problem: unreadable file, TOML syntax, unknown or missing tables and keys, bad values, a
+        At the first problem: unreadable file, TOML syntax, unknown or missing tables and keys, bad values, values
+        out of their physical bounds (docs/scenario-format.md "Bounds": coordinates within the platen extent, θ
+        inside the motors' ±θ₀, controller parameters in range, a run of at most 3600 s unless `allow_long`), a
         region that is not a convex domain, a start outside the region, a run of more than 5e7 steps.
     """
     file = str(path)
@@ -173,17 +184,22 @@ def load_scenario(path: str | Path) -> Scenario:
     check_keys(region, REGION_KEYS, f"{file} [region]")
     for key in ("polygon", "theta", "goal"):
         if key not in region:
-            raise LayoutError(f"{file} [region]: missing key {key!r}")
+            raise LayoutError(f"{file} [region]: missing key {shown(key)}")
     polygon = region["polygon"]
     if not isinstance(polygon, list):
         raise LayoutError(f"{file} [region].polygon: must be a list of [x, y] vertices")
-    points = [vector(p, f"{file} [region].polygon[{i}]", 2) for i, p in enumerate(polygon)]
+    points = [_on_platen(vector(p, f"{file} [region].polygon[{i}]", 2), f"{file} [region].polygon[{i}]")
+              for i, p in enumerate(polygon)]
     theta = vector(region["theta"], f"{file} [region].theta", 2)
     try:
         domain = ConvexDomain.from_polygon(points, theta)
     except DomainError as error:
         raise LayoutError(f"{file} [region]: {error}") from None
-    goal = vector(region["goal"], f"{file} [region].goal", 3)
+    plant = parse_plant(_table(doc, "plant", file, required=False), f"{file} [plant]") if "plant" in doc else None
+    problem = theta_problem(domain.theta, plant.derating.zero_angle if plant is not None else SKEW_ZERO)
+    if problem is not None:
+        raise LayoutError(f"{file} [region].theta: {problem}")
+    goal = _on_platen(vector(region["goal"], f"{file} [region].goal", 3), f"{file} [region].goal")
 
     start = _table(doc, "start", file, required=True)
     check_keys(start, START_KEYS, f"{file} [start]")
@@ -191,6 +207,9 @@ def load_scenario(path: str | Path) -> Scenario:
         raise LayoutError(f"{file} [start]: missing key 'x'")
     x0 = vector(start["x"], f"{file} [start].x", 3)
     v0 = vector(start.get("v", [0.0, 0.0, 0.0]), f"{file} [start].v", 3)
+    if any(abs(c) > MAX_SPEED for c in v0):
+        raise LayoutError(f"{file} [start].v: each component must be at most {MAX_SPEED:g} (m/s, m/s, rad/s) in "
+                          f"magnitude, got {list(v0)}")
     if not domain.contains(x0):
         raise LayoutError(f"{file} [start].x: {x0} lies outside the region (min β = {domain.margin(x0):.3g})")
 
@@ -198,9 +217,15 @@ def load_scenario(path: str | Path) -> Scenario:
     check_keys(run, RUN_KEYS, f"{file} [run]")
     duration = number(run.get("duration", 1.5), f"{file} [run].duration", positive=True)
     dt = number(run.get("control_period", 1e-4), f"{file} [run].control_period", positive=True)
+    allow_long = run.get("allow_long", False)
+    if not isinstance(allow_long, bool):
+        raise LayoutError(f"{file} [run].allow_long: must be true or false, got {shown(allow_long)}")
+    if duration > MAX_RUN_SECONDS and not allow_long:
+        raise LayoutError(f"{file} [run].duration: {duration:g} s exceeds {MAX_RUN_SECONDS:g} s (set "
+                          "[run] allow_long = true for a longer run)")
     if dt > duration:
         raise LayoutError(f"{file} [run].control_period: {dt} exceeds the duration {duration}")
-    if duration / dt > 5e7:
-        raise LayoutError(f"{file} [run]: duration/control_period = {duration / dt:.3g} steps exceeds 5e7")
-    plant = parse_plant(_table(doc, "plant", file, required=False), f"{file} [plant]") if "plant" in doc else None
+    if duration / dt > MAX_LONG_RUN_STEPS:
+        raise LayoutError(f"{file} [run]: duration/control_period = {duration / dt:.3g} steps exceeds "
+                          f"{MAX_LONG_RUN_STEPS:.3g}")
     return Scenario(file, params, domain, goal, x0, v0, duration, dt, plant)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 from minifab.control.envelope import Envelope
@@ -10,11 +9,13 @@ from minifab.control.errors import ControlError
 from minifab.control.field import FIELD_KINDS
 from minifab.control.params import DEFAULT_PARAMS, ControllerParams
 from minifab.layouts.errors import LayoutError
+from minifab.layouts.validation import CONTROLLER_RANGES, finite, shown
 
 __all__ = [
     "CONTROLLER_KEYS",
     "COURIER_CONTROL_KEYS",
     "FIELD_CHOICES",
+    "bounded",
     "check_keys",
     "number",
     "parse_envelope",
@@ -49,7 +50,7 @@ def check_keys(table: Mapping, allowed: set[str], where: str) -> None:
     unknown = sorted(set(table) - allowed)
     if unknown:
         known = ", ".join(sorted(allowed))
-        raise LayoutError(f"{where}: unknown key(s) {', '.join(map(repr, unknown))} (known: {known})")
+        raise LayoutError(f"{where}: unknown key(s) {', '.join(map(shown, unknown))} (known: {known})")
 
 
 def number(value, where: str, *, positive: bool = False) -> float:
@@ -74,10 +75,10 @@ def number(value, where: str, *, positive: bool = False) -> float:
     LayoutError
         If the value is not a finite number, or not > 0 when `positive`.
     """
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise LayoutError(f"{where}: must be a finite number, got {value!r}")
+    if not finite(value):
+        raise LayoutError(f"{where}: must be a finite number, got {shown(value)}")
     if positive and not value > 0:
-        raise LayoutError(f"{where}: must be > 0, got {value!r}")
+        raise LayoutError(f"{where}: must be > 0, got {shown(value)}")
     return float(value)
 
 
@@ -106,8 +107,42 @@ def vector(value, where: str, length: int, *, positive: bool = False) -> tuple[f
         If the value is not a list of `length` finite numbers (each > 0 when `positive`).
     """
     if not isinstance(value, list) or len(value) != length:
-        raise LayoutError(f"{where}: must be a list of {length} numbers, got {value!r}")
+        raise LayoutError(f"{where}: must be a list of {length} numbers, got {shown(value)}")
     return tuple(number(v, f"{where}[{i}]", positive=positive) for i, v in enumerate(value))
+
+
+def bounded(values: tuple[float, ...], key: str, where: str) -> tuple[float, ...]:
+    """Check numbers against their documented range `CONTROLLER_RANGES[key]` (low exclusive, high inclusive;
+    `faces`: |q| ≤ high).
+
+    Parameters
+    ----------
+    values : tuple of float
+        The numbers read.
+    key : str
+        Their key in `CONTROLLER_RANGES` (``"k"``, ``"alpha"``, ``"vstar"``, ``"velocity_norm"``, ``"eps_s"``,
+        ``"faces"``).
+    where : str
+        Their name in errors; an element is named ``where[i]`` when there are several.
+
+    Returns
+    -------
+    tuple of float
+        `values`, unchanged.
+
+    Raises
+    ------
+    LayoutError
+        If a number lies outside the range (the message gives the range and its unit).
+    """
+    low, high, unit = CONTROLLER_RANGES[key]
+    for i, value in enumerate(values):
+        ok = abs(value) <= high if key == "faces" else low < value <= high
+        if not ok:
+            name = f"{where}[{i}]" if len(values) > 1 else where
+            span = f"[{-high:g}, {high:g}]" if key == "faces" else f"({low:g}, {high:g}]"
+            raise LayoutError(f"{name}: must lie in {span} ({unit}), got {value!r}")
+    return values
 
 
 def parse_envelope(courier: Mapping, where: str) -> Envelope:
@@ -136,7 +171,8 @@ def parse_envelope(courier: Mapping, where: str) -> Envelope:
     if not isinstance(faces, list) or len(faces) != 12:
         got = len(faces) if isinstance(faces, list) else repr(faces)
         raise LayoutError(f"{where}.faces: must list the 12 faces q_i of eq. (4), got {got}")
-    rows = tuple(vector(row, f"{where}.faces[{i}]", 3) for i, row in enumerate(faces))
+    rows = tuple(bounded(vector(row, f"{where}.faces[{i}]", 3), "faces", f"{where}.faces[{i}]")
+                 for i, row in enumerate(faces))
     try:
         return Envelope(rows)
     except ControlError as error:
@@ -144,7 +180,8 @@ def parse_envelope(courier: Mapping, where: str) -> Envelope:
 
 
 def parse_params(courier: Mapping, controller: Mapping, file: str) -> ControllerParams:
-    """ControllerParams from the `[courier]` and `[controller]` tables (missing keys: Table 1 defaults).
+    """ControllerParams from the `[courier]` and `[controller]` tables (missing keys: Table 1 defaults; every value
+    within its documented range, `minifab.layouts.validation.CONTROLLER_RANGES`).
 
     Parameters
     ----------
@@ -169,19 +206,22 @@ def parse_params(courier: Mapping, controller: Mapping, file: str) -> Controller
     envelope = parse_envelope(courier, f"{file} [courier]")
     kwargs: dict = {"envelope": envelope}
     if "velocity_norm" in courier:
-        kwargs["velocity_norm"] = vector(courier["velocity_norm"], f"{file} [courier].velocity_norm", 3, positive=True)
-    if "k" in controller:
-        kwargs["k"] = number(controller["k"], f"{file} [controller].k", positive=True)
+        where = f"{file} [courier].velocity_norm"
+        kwargs["velocity_norm"] = bounded(vector(courier["velocity_norm"], where, 3, positive=True), "velocity_norm",
+                                          where)
+    for key in ("k", "eps_s"):
+        if key in controller:
+            where = f"{file} [controller].{key}"
+            kwargs[key] = bounded((number(controller[key], where, positive=True),), key, where)[0]
     for key in ("alpha", "vstar"):
         if key in controller:
-            kwargs[key] = vector(controller[key], f"{file} [controller].{key}", 3, positive=True)
-    if "eps_s" in controller:
-        kwargs["eps_s"] = number(controller["eps_s"], f"{file} [controller].eps_s", positive=True)
+            where = f"{file} [controller].{key}"
+            kwargs[key] = bounded(vector(controller[key], where, 3, positive=True), key, where)
     if "field" in controller:
         if not isinstance(controller["field"], str):
             raise LayoutError(f"{file} [controller].field: must be a string such as \"paper\"")
         if controller["field"] not in FIELD_CHOICES:
-            raise LayoutError(f"{file} [controller].field: {controller['field']!r} is not one of "
+            raise LayoutError(f"{file} [controller].field: {shown(controller['field'])} is not one of "
                               f"{', '.join(map(repr, FIELD_CHOICES))}")
         kwargs["field"] = controller["field"]
     try:

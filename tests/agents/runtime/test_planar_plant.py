@@ -20,8 +20,10 @@ from minifab.agents.runtime.agent import Agent as CourierAgent
 from minifab.agents.runtime.agent import AgentSettings, agent_command
 from minifab.agents.runtime.control_loop import ControlLoop, PlanarPlant
 from minifab.agents.runtime.defaults import DEFAULT_PLANT
+from minifab.control.motors import SkewDerating
 from minifab.control.plant import PlantConfig, derated_envelope
 from minifab.control.plant_sim import SampledDataGuard
+from minifab.layouts.errors import LayoutError
 from minifab.layouts.loader import bundled_layout, load_layout, parse_layout
 from minifab.layouts.plant import PlantCertificationError, certify_layout_for_plant
 from minifab.protocol.outputs import Granted
@@ -44,7 +46,7 @@ def test_bundled_layouts_certify_for_the_plant_and_chain(certified_layouts, name
     for area in base.areas:
         cert = pl.areas[area.id]
         inner = derived.area(area.id).domain
-        assert inner is cert.domain
+        assert inner == cert.domain  # values (certificates are memoised: an equal domain may be another object)
         # the certified domain is the area's domain shrunk by the margin (≈ 1 mm at 1 kHz), θ faces included
         assert 1e-3 < cert.margin.translation < 2e-3 and cert.margin.angle > 0
         shrunk = Polygon(area.domain.polygon).buffer(-cert.margin.translation + 1e-9, join_style="mitre")
@@ -54,7 +56,7 @@ def test_bundled_layouts_certify_for_the_plant_and_chain(certified_layouts, name
         assert cert.derating == factor < 1.0
     for t in derived.transitions:
         pc = pl.plant_certificate(t.certificate)
-        assert pc.certificate.domain is derived.area(t.source).domain
+        assert pc.certificate.domain == derived.area(t.source).domain
         assert pc.certificate.params.envelope.faces == derated_envelope(pl.plant, base.area(t.source).theta)[0].faces
         # chaining: the goal A → B lies in B's certified domain, the floor inside, for every controller of B
         for nxt in derived.transitions_from(t.target):
@@ -80,10 +82,12 @@ def test_a_station_inside_the_margin_is_refused_naming_it():
 
 
 def test_a_theta_range_reaching_the_skew_angle_is_refused_for_every_area():
-    text = bundled_layout("l-corridor").read_text().replace("theta = [-0.01, 0.01]", "theta = [-0.032, 0.032]")
+    # the loader refuses θ ranges reaching the real motors' ±1.8° (layouts/validation.py); a plant whose force
+    # vanishes earlier (θ₀ = 1° < 0.02 rad) is refused here, area by area
+    text = bundled_layout("l-corridor").read_text().replace("theta = [-0.01, 0.01]", "theta = [-0.02, 0.02]")
     layout = parse_layout(text, "l.toml", certify_goals=False)
     with pytest.raises(PlantCertificationError) as error:
-        certify_layout_for_plant(layout)
+        certify_layout_for_plant(layout, PlantConfig(derating=SkewDerating("cos", math.radians(1.0))))
     assert len(error.value.problems) == 3
     assert all("no derated envelope" in p and "skew angle" in p for p in error.value.problems)
 
@@ -207,9 +211,15 @@ def test_plant_option_plumbing(tmp_path: Path):
     bad.write_text(bundled_layout("l-corridor").read_text().replace("theta = [-0.01, 0.01]", "theta = [-0.032, 0.032]"))
     refused = CourierAgent(AgentSettings(layout=bad, courier="C1", roster=("C1",), start="load", db=tmp_path / "b.db",
                                          record=tmp_path / "b.jsonl", plant="planar"))
-    with pytest.raises(PlantCertificationError, match="skew angle"):
+    with pytest.raises(LayoutError, match=r"strictly inside ±0\.0314159 rad"):  # past the motors' ±1.8°
         refused.load_layout()
     assert not (tmp_path / "b.db").exists()  # refused before anything is opened
     ideal = CourierAgent(AgentSettings(layout=bad, courier="C1", roster=("C1",), start="load", db=tmp_path / "c.db",
                                        record=tmp_path / "c.jsonl", plant="ideal"))
-    assert ideal.load_layout().areas[0].theta == (-0.032, 0.032) and ideal.plant_layout is None
+    with pytest.raises(LayoutError, match=r"strictly inside ±0\.0314159 rad"):  # the ideal plant too: a file rule
+        ideal.load_layout()
+    wide = tmp_path / "wide.toml"  # within ±1.8°: the ideal plant takes it as it is
+    wide.write_text(bundled_layout("l-corridor").read_text().replace("theta = [-0.01, 0.01]", "theta = [-0.03, 0.03]"))
+    ideal = CourierAgent(AgentSettings(layout=wide, courier="C1", roster=("C1",), start="load", db=tmp_path / "d.db",
+                                       record=tmp_path / "d.jsonl", plant="ideal"))
+    assert ideal.load_layout().areas[0].theta == (-0.03, 0.03) and ideal.plant_layout is None
