@@ -6,6 +6,7 @@
 * `occupancy`: what the other couriers hold and wait for (`Occupancy`, `occupancy_from_snapshot`,
   `occupancy_from_view`);
 * `waitfor`: the pure wait-for analysis (cycles, who breaks one: `WaitFor`);
+* `blocks`: the opt-in block reservation policy (`BrainConfig.blocks`: reserve to the next waiting place);
 * `liveness`: the liveness rules and the state of the courier's waits (`Liveness`, deciding; `Here`, `Go`);
 * `brain`: `CourierBrain`, the phase and leg machines (`Phase`, the wake-up kinds `Wake`, its instants `Timers`);
 * `plant`: the brain wired for the planar plant (`plant_courier_brain`).

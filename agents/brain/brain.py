@@ -39,7 +39,8 @@ The brain is three small machines around one courier, plus the liveness rules it
    held **and** the state lies in A_{i+1}'s controller domain (`handover_ready`); then release A_i at once: the new
    controller's invariance keeps the footprint inside A_{i+1}. At rest short of the last goal the courier is
    waiting for ``pending`` (PATIENCE wakes), holding back (HOLD wakes), yielding (withdrew for a wait-for cycle:
-   it escapes once at rest) or backing off (RETRY wakes).
+   it escapes once at rest) or backing off (RETRY wakes). With the block reservation (`BrainConfig.blocks`,
+   `minifab.agents.brain.blocks`) the request for A_{i+1} is one atomic request for a block (``pending_block``).
 
 3. **One wake-up slot** (`Timers.wake_at`, `Wake`): the courier waits for one timer at a time; arming replaces.
 
@@ -78,15 +79,8 @@ from functools import partial
 from typing import Any, Protocol
 
 from minifab.agents import recording as rec
-from minifab.agents.brain.actions import (
-    HOLD,
-    BrainOutput,
-    Command,
-    MissionSource,
-    ReleaseAreas,
-    RequestAreas,
-    WithdrawRequest,
-)
+from minifab.agents.brain import blocks
+from minifab.agents.brain.actions import HOLD, BrainOutput, Command, MissionSource, ReleaseAreas
 from minifab.agents.brain.config import DEFAULT_CONFIG, BrainConfig
 from minifab.agents.brain.liveness import Go, Here, Liveness
 from minifab.agents.brain.occupancy import Occupancy
@@ -211,7 +205,8 @@ class CourierBrain:
         self.leg = 0
         self.at_rest = True
         self.parking = False  # driving to its parking station, or stepping aside while idle (no mission)
-        self.pending: str | None = None  # area requested, not yet granted
+        self.pending: str | None = None  # area requested, not yet granted (the first of ``pending_block``)
+        self.pending_block: frozenset[str] = frozenset()  # every area of the pending request (one atomic request)
         self.yielding = False  # withdrew for a deadlock: escape once at rest
         self.controller: LegController | None = None  # the active leg's (kept holding the last goal after it)
         self._deadlock_cycles: dict[str, tuple[str, ...]] = {}  # yielded request area -> cycle, until granted
@@ -344,7 +339,7 @@ class CourierBrain:
             for area in sorted(new):
                 out.records.append(rec.grant(t, self.id, area))
             if self.pending is not None and self.pending in item.areas:
-                self.pending = None
+                self.pending, self.pending_block = None, frozenset()
                 for area, cycle in list(self._deadlock_cycles.items()):
                     out.records.append(rec.Deadlock(t, self.id, "resolved", cycle, self.id))
                     del self._deadlock_cycles[area]
@@ -352,9 +347,9 @@ class CourierBrain:
                 out.extend(self._seated(t))
         elif isinstance(item, Refused):
             if self.pending is not None and self.pending in item.areas:
-                self.pending = None
+                block, self.pending, self.pending_block = self.pending_block or item.areas, None, frozenset()
                 if item.reason != "withdrawn":
-                    out.records.append(rec.Withdraw(t, self.id, next(iter(sorted(item.areas))), item.reason))
+                    out.records.extend(rec.Withdraw(t, self.id, area, item.reason) for area in sorted(block))
                     self.times.arm(t + self.rng.uniform(*self.config.backoff), Wake.RETRY)
         elif isinstance(item, Released):
             self.held -= set(item.areas)
@@ -376,13 +371,11 @@ class CourierBrain:
 
     def _yield(self, t: float, cycle: tuple[str, ...], rid: str | None) -> BrainOutput:
         """Withdraw the pending request for a wait-for cycle; once at rest re-route, retreat or back off."""
-        out = BrainOutput()
-        area = self.pending
+        area, block = self.pending, self.pending_block or frozenset({self.pending})
         self.stats["yields"] += 1
-        out.actions.append(WithdrawRequest(frozenset({area}), rid))
-        out.records.append(rec.Withdraw(t, self.id, area, "deadlock: yield"))
+        out = blocks.withdraw(t, self.id, block, "deadlock: yield", rid)
         self._deadlock_cycles[area] = cycle
-        self.pending = None
+        self.pending, self.pending_block = None, frozenset()
         self.yielding = True
         self.liveness.yielded()
         if self.at_rest:
@@ -517,21 +510,29 @@ class CourierBrain:
         return self.times.latest
 
     def _here(self) -> Here:
-        return Here(self.area, self.pose, self.held, self.pending, self.plan, self.leg, self.target, self.station)
+        return Here(self.area, self.pose, self.held, self.pending, self.plan, self.leg, self.target, self.station,
+                    self.pending_block)
 
     def _end_stop(self, t: float) -> None:
         if self.times.stop_since is not None:
             self.stats["longest_stop_s"] = max(self.stats["longest_stop_s"], t - self.times.stop_since)
             self.times.stop_since = None
 
-    def _request(self, t: float, area: str) -> BrainOutput:
+    def _request(self, t: float, area: str, block: frozenset[str] = frozenset()) -> BrainOutput:
+        """Request ``area`` (with the rest of ``block``, in one atomic request)."""
         if self.pending != area:
             self.liveness.new_request()
-        self.pending = area
+        block = block | {area}
+        self.pending, self.pending_block = area, block
         self.times.pending_since = t
         if self.phase == Phase.TRAVEL and self.at_rest and self.plan is not None and self.times.wake_at is None:
             self._start_wait(t)
-        return BrainOutput(actions=[RequestAreas(frozenset({area}))], records=[rec.Request(t, self.id, area)])
+        return blocks.request(t, self.id, area, block)
+
+    def _block(self) -> tuple[frozenset[str], bool]:
+        """The areas to request with the next one and whether they are free (`blocks.block_ahead`)."""
+        return blocks.block_ahead(self.config, self.plan, self.leg, self.held, self.planner, self.conflicts,
+                                  self.liveness)
 
     def _release(self, t: float, areas: set[str]) -> BrainOutput:
         areas = set(areas) & self.held
@@ -547,14 +548,16 @@ class CourierBrain:
         nxt = self.next_leg
         if nxt is None or nxt.area in self.held or self.pending is not None:
             return BrainOutput()
-        if self.liveness.boxes_in(self._here(), t, nxt.area):
+        block, free = self._block()
+        sided = not free and self.area in self.planner.waiting_places(self.conflicts)
+        if self.liveness.boxes_in(self._here(), t, nxt.area) or (sided and self.liveness.may_hold(t)):
             if self.liveness.begin_hold(t):
                 self.stats["holds"] += 1
             if self.at_rest:
                 self.times.arm(t + self.rng.uniform(*self.config.check), Wake.HOLD)
             return BrainOutput()
         self.liveness.end_hold()
-        return self._request(t, nxt.area)
+        return self._request(t, nxt.area, block if free else frozenset())
 
     def _begin_mission(self, t: float) -> BrainOutput:
         out = BrainOutput()
@@ -584,6 +587,10 @@ class CourierBrain:
 
     def _follow(self, t: float, plan: Plan) -> BrainOutput:
         self.liveness.end_hold()
+        out = BrainOutput()
+        stale = self.held - {self.area} - set(plan.areas)  # granted ahead on a plan given up: free them
+        if stale:
+            out.extend(self._release(t, stale))
         self.plan = plan
         self.leg = 0
         self.phase = Phase.TRAVEL
@@ -591,7 +598,7 @@ class CourierBrain:
         self.controller = None
         self._end_stop(t)
         self.at_rest = False
-        return self._reserve_ahead(t)
+        return out.extend(self._reserve_ahead(t))
 
     def _go(self, t: float, go: Go) -> BrainOutput:
         """Execute a liveness decision: give up the pending request if asked, count, follow the plan."""
@@ -599,9 +606,9 @@ class CourierBrain:
         for name in go.counts:
             self.stats[name] += 1
         if go.withdraw is not None:
-            area, self.pending = self.pending, None
-            out.actions.append(WithdrawRequest(frozenset({area})))
-            out.records.append(rec.Withdraw(t, self.id, area, go.withdraw))
+            block = self.pending_block or frozenset({self.pending})
+            self.pending, self.pending_block = None, frozenset()
+            out.extend(blocks.withdraw(t, self.id, block, go.withdraw))
         if go.parking:
             self.parking = True
         return out.extend(self._follow(t, plan=go.plan))

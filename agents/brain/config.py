@@ -22,6 +22,8 @@ class BrainConfig:
     park: bool = True  # idle couriers drive to a parking station ("park…") if the layout has one
     check: tuple[float, float] = (0.15, 0.35)  # s between checks for a wait-for cycle while at rest waiting
     escalate: int = 3  # checks a cycle may persist, its chosen breaker not moving, before any member that can acts
+    blocks: bool = False  # request ahead up to the next place where the courier may wait, atomically (block policy)
+    block_wait: float = 4.0  # s at most waiting unrequested for a block that somebody is in (then one area at a time)
     hold_back: float = 3.0  # s at most holding back from boxing in the courier that is leaving the target station
 
 

@@ -19,7 +19,8 @@ methods take where the courier stands (`Here`, a read-only view the brain builds
   a cycle at once.
 * Hold back (`boxes_in`): no request for the last free way out of the target station's area while another courier
   stands there, for at most ``hold_back`` s; it steps aside meanwhile when somebody waits for its area
-  (`make_room`).
+  (`make_room`). With the block reservation, a courier at a waiting place also holds back while its next block
+  conflicts with what another courier holds, for at most ``block_wait`` s (`may_hold`).
 * Patience (`lose_patience`): at rest waiting for one area longer than a seeded random patience, re-route if a
   route avoiding that area and the areas next to others exists; after a second period step aside; else keep the
   request (and its seniority). Plans avoid areas next to what others hold and wait for, else hold (`plan`).
@@ -61,6 +62,7 @@ class Here:
     leg: int
     target: str | None
     station: str | None
+    block: frozenset[str] = frozenset()  # every area of the pending request (the block reservation), else empty
 
     @property
     def next_area(self) -> str | None:
@@ -153,7 +155,7 @@ class Liveness:
         """Who waits for whom, from fresh knowledge and the courier's own holdings and request."""
         self.fresh()
         return WaitFor.seen_by(self.id, here.area, here.held, here.pending, self.occupancy, self.conflicts,
-                               self.planner.outgoing)
+                               self.planner.outgoing, here.block)
 
     # --- plans ------------------------------------------------------------------------------------------------
     def plan(self, area: str | None, pose, target: str, avoid: Iterable[str] = ()) -> Plan | None:
@@ -229,6 +231,11 @@ class Liveness:
             self.hold_since = t
             return True
         return False
+
+    def may_hold(self, t: float) -> bool:
+        """Whether the courier may (still) wait without requesting for its block to get free (`BrainConfig.blocks`):
+        for at most ``block_wait`` s in a row; then it requests the next area alone (the fallback rules)."""
+        return self.hold_since is None or t - self.hold_since < self.config.block_wait
 
     def end_hold(self) -> None:
         self.hold_since = None

@@ -58,10 +58,14 @@ class WaitFor:
 
     @classmethod
     def seen_by(cls, me: str, area: str | None, held: Iterable[str], pending: str | None, occupancy: Occupancy,
-                conflicts: ConflictRelation, outgoing: Mapping[str, Sequence[Transition]]) -> WaitFor:
-        """What courier ``me`` (active in ``area``, holding ``held``, waiting for ``pending``) knows, the others'
-        part from ``occupancy`` (see `claims`)."""
+                conflicts: ConflictRelation, outgoing: Mapping[str, Sequence[Transition]],
+                block: Iterable[str] = ()) -> WaitFor:
+        """What courier ``me`` (active in ``area``, holding ``held``, waiting for ``pending``, requested with the
+        rest of ``block`` if any) knows, the others' part from ``occupancy`` (see `claims`)."""
         held_by, wanted_by = claims(occupancy, me, held, pending)
+        block = frozenset(block)
+        if pending is not None and block:
+            wanted_by[me] = block | {pending}  # as the voters see the request
         return cls(held_by, wanted_by, conflicts, outgoing, {me: area})
 
     def cycle_through(self, me: str) -> tuple[str, ...] | None:

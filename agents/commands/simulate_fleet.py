@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 
 from minifab.agents import recording as rec
+from minifab.agents.brain.config import BrainConfig
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
 from minifab.agents.progress import progress_bar
@@ -30,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--audit", choices=("auto", "records", "fast"), default="auto",
                         help="feed every 10 ms state to the monitor's Auditor (records) or check vectorised (fast)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--blocks", action="store_true",
+                        help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
     parser.set_defaults(func=run)
 
 
@@ -49,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
             bar(min(bar.total, max(0, math.floor(float(match.group(1))))))
 
     config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
-                         voters=args.voters, progress=None if bar is None else progress)
+                         voters=args.voters, progress=None if bar is None else progress,
+                         brain=BrainConfig(blocks=args.blocks))
     handle = None
     sink = None
     if args.record:

@@ -63,6 +63,24 @@ class RoutePlanner:
         self._cache: dict[tuple, tuple[Route, ...]] = {}
         self._base: nx.DiGraph | None = None
         self._succ: list[list[tuple[float, int]]] | None = None
+        self._wait_areas: frozenset[str] | None = None
+        self._waiting_places: frozenset[str] | None = None
+
+    def waiting_places(self, conflicts) -> frozenset[str]:
+        """The layout's waiting places (`minifab.layouts.analysis.waiting_places`), once."""
+        if self._waiting_places is None:
+            from minifab.layouts.analysis import waiting_places
+
+            self._waiting_places = frozenset(waiting_places(self.layout, conflicts))
+        return self._waiting_places
+
+    def wait_areas(self, conflicts) -> frozenset[str]:
+        """Where a courier may wait under the block reservation (`minifab.layouts.analysis.wait_areas`), once."""
+        if self._wait_areas is None:
+            from minifab.layouts.analysis import wait_areas
+
+            self._wait_areas = wait_areas(self.layout, conflicts)
+        return self._wait_areas
 
     # --- graph ------------------------------------------------------------------------------------------------
     def _base_graph(self) -> nx.DiGraph:
