@@ -23,6 +23,20 @@ Two sub-machines:
   acknowledges to the issuer; releases and force-releases that only waited for ``c`` are finished; the voter
   schedules again (the freed areas may go to waiting requests).
 
+**Operator authorization.** With an ``authority`` (`minifab.protocol.operator_auth.ForceAuthority`, given when the
+factory runs with TLS), every node applies a ``ForceRelease`` only if its ``auth`` token is an operator's signed
+authorization of exactly this courier and factory; otherwise it is dropped and counted (``refused_force``): nothing
+is persisted, nothing acknowledged. The token also signs the courier's newest incarnation ``B`` that the operator's
+command saw reported, and bounds what it does: a voter drops only the courier's ballots of incarnations up to
+``B`` and records ``forced`` at most ``B``; the courier itself gives everything up only if it has not applied a
+force-release of at least ``B`` already (its ``forced`` record then becomes ``B``). Where the
+courier is back in a newer incarnation, the message drops nothing newer and is counted (``stale_force``): a
+recorded token replayed later cannot take a returned courier's new grants away (unless the courier never applied
+the original: then the replay does what the issuer's own repetition would). With every ballot at most ``B``
+(the case the operator's command checks for), a voter's handling is exactly the unbounded one above. The issuing
+node checks the token before it issues anything (`ForceReleaser.check`). Without an authority (plain loopback
+development) any node's ``ForceRelease`` is believed, as before: insecure, documented in docs/deployment.md.
+
 Invariants: ``forced`` only grows; an operation stays in ``_ops`` (and on disk) until every peer that must
 acknowledge it did; a removed courier (`Incarnations.removed`) owes no release acknowledgement.
 """
@@ -30,16 +44,21 @@ acknowledge it did; a removed courier (`Incarnations.removed`) owes no release a
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from minifab.protocol.config import NodeConfig
 from minifab.protocol.context import Incarnations, NodeContext
+from minifab.protocol.errors import ProtocolError
 from minifab.protocol.messages import ForceAck, ForceRelease
 from minifab.protocol.requester import Requester, RetransmitTimeout
 from minifab.protocol.voter import Voter
 
-__all__ = ["ForceOp", "ForceReleaser"]
+__all__ = ["ForceAuthorizer", "ForceOp", "ForceReleaser"]
+
+ForceAuthorizer = Callable[[str, str], tuple[str, int]]
+"""``(auth token, courier) -> (operator name, signed incarnation)``; raises `ProtocolError` when the token does not
+authorize it."""
 
 _log = logging.getLogger("minifab.protocol.node")  # the node's log, wherever in it a record arises
 
@@ -49,6 +68,7 @@ class ForceOp:
     """A force-release this node issued: who was removed, who acknowledged, when each peer is due again."""
 
     courier: str
+    auth: str = ""  # the operator's authorization, repeated with every retransmission (not persisted)
     acked: set[str] = field(default_factory=set)
     due: dict[str, float] = field(default_factory=dict)  # peer -> next (re)transmission
     backoff: dict[str, float] = field(default_factory=dict)
@@ -65,8 +85,10 @@ class ForceReleaser:
         incarnations: Incarnations,
         requester: Requester,
         voter: Voter,
+        authority: ForceAuthorizer | None = None,
     ) -> None:
         self._ctx = ctx
+        self._authority = authority
         self._me = ctx.node_id
         self._peers = ctx.membership.peers
         self._config = config
@@ -87,20 +109,26 @@ class ForceReleaser:
             self._ops[op] = force
 
     # ----------------------------------------------------------------------------------------- operator
-    def force_release(self, courier: str, now: float) -> None:
-        """Issue a force-release of ``courier`` (persisted, broadcast, retransmitted until acknowledged)."""
+    def check(self, courier: str, auth: str) -> tuple[str, int] | None:
+        """(operator, incarnation) that ``auth`` authorizes force-releasing ``courier`` with (None: no authority
+        configured); `ProtocolError` if ``auth`` does not authorize it."""
+        return None if self._authority is None else self._authority(auth, courier)
+
+    def force_release(self, courier: str, now: float, auth: str = "") -> None:
+        """Issue a force-release of ``courier`` (persisted, broadcast, retransmitted until acknowledged); ``auth``
+        (checked by the caller with `check`) travels with it."""
         ctx = self._ctx
         self._count += 1
         op = f"{self._me}.{ctx.incarnation}.{self._count}"
         _log.warning("%s: operator force-release of courier %r (op %s)", self._me, courier, op)
-        force = ForceOp(courier)
+        force = ForceOp(courier, auth)
         for peer in self._peers:
             force.due[peer] = now + self._rto.current()
             force.backoff[peer] = self._rto.current()
         self._ops[op] = force
         ctx.batch.put_force(op, courier)
         ctx.counters["force_releases"] += 1
-        ctx.broadcast(ForceRelease(self._me, ctx.clock, courier, op))
+        ctx.broadcast(ForceRelease(self._me, ctx.clock, courier, op, auth))
 
     def on_force_ack(self, msg: ForceAck, now: float) -> None:
         """A peer applied operation ``msg.op``; once all that must have, it is forgotten."""
@@ -117,16 +145,36 @@ class ForceReleaser:
         """Apply a force-release of ``msg.courier`` (also this node's own, delivered locally)."""
         ctx = self._ctx
         courier = msg.courier
+        bound: int | None = None  # without an authority: every incarnation (the plain, insecure set-up)
+        if self._authority is not None:
+            try:
+                operator, bound = self._authority(msg.auth, courier)
+            except ProtocolError as error:
+                ctx.counters["refused_force"] += 1
+                _log.warning("%s: refused force-release of %r from %s: %s", self._me, courier, msg.sender, error)
+                return
+            _log.warning("%s: force-release of %r up to incarnation %d by operator %r (via %s)", self._me, courier,
+                         bound, operator, msg.sender)
         forced = self._incarnations.newest.get(courier, 0)
-        dropped = self._voter.drop_courier(courier)
+        dropped = self._voter.drop_courier(courier, bound)
         if dropped is not None:
             forced = max(forced, dropped)
+        stale = bound is not None and courier != self._me and self._incarnations.newest.get(courier, 0) > bound
         if courier == self._me:
-            forced = max(forced, ctx.incarnation)
-            # Later requests use a new incarnation, which voters accept again.
-            ctx.incarnation += 1
-            ctx.batch.set_meta("incarnation", ctx.incarnation)
-            self._requester.forced_out(now)
+            if bound is None or self._removes_me(bound):
+                forced = max(forced, ctx.incarnation) if bound is None else bound
+                # Later requests use a new incarnation, which voters accept again.
+                ctx.incarnation += 1
+                ctx.batch.set_meta("incarnation", ctx.incarnation)
+                self._requester.forced_out(now)
+            else:
+                stale = True
+        if bound is not None:
+            forced = min(forced, bound)  # a signed bound never reaches a newer incarnation
+        if stale:
+            ctx.counters["stale_force"] += 1
+            _log.warning("%s: the force-release of %r up to incarnation %d is stale (the courier is back since): "
+                         "nothing newer dropped", self._me, courier, bound)
         if forced > self._incarnations.forced.get(courier, -1):
             self._incarnations.forced[courier] = forced
             ctx.batch.set_forced(courier, forced)
@@ -146,7 +194,7 @@ class ForceReleaser:
             for peer, due in list(force.due.items()):
                 if peer in force.acked or (peer in removed and peer != force.courier) or due > now:
                     continue
-                ctx.send(peer, ForceRelease(self._me, ctx.clock, force.courier, op))
+                ctx.send(peer, ForceRelease(self._me, ctx.clock, force.courier, op, force.auth))
                 ctx.counters["retransmits"] += 1
                 force.due[peer] = now + self._rto.next_interval(force.backoff, peer)
 
@@ -165,6 +213,11 @@ class ForceReleaser:
         for force in self._ops.values():
             if peer in force.due:
                 force.due[peer] = now
+
+    def _removes_me(self, bound: int) -> bool:
+        """Whether a signed force-release of this courier up to incarnation ``bound`` removes it now: no
+        force-release of at least ``bound`` was applied here yet (a replay, or a late repetition, does nothing)."""
+        return self._incarnations.forced.get(self._me, -1) < bound
 
     def _required(self, force: ForceOp) -> set[str]:
         """Who must acknowledge a force-release: every peer still in service, and the removed courier itself (so

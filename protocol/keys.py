@@ -4,6 +4,7 @@
 ``minifab/<f>/proto/to/<dest>/from/<sender>``  a protocol message for one peer (directed)
 ``minifab/<f>/proto/all/from/<sender>``        a protocol message for every roster peer (broadcast)
 ``minifab/<f>/alive/<node>``                   liveliness token of a running node (membership, not safety)
+``minifab/<f>/identity/<node>/<claim>``        liveliness token: one process claims id <node> (duplicate check)
 ``minifab/<f>/reservations/<node>``            queryable: that node's ``snapshot()`` as JSON
 ``minifab/<f>/admin/fleet/<node>``             queryable: snapshots of every node reachable from <node>
 ``minifab/<f>/admin/force-release/<node>``     query to <node>: force-release the courier in the payload
@@ -90,6 +91,22 @@ class FactoryKeys:
     def alive(self, node: str) -> str:
         """The liveliness token of ``node``."""
         return f"{self.prefix}/alive/{check_name(node, 'node')}"
+
+    def identity(self, node: str, claim: str) -> str:
+        """The token by which one process claims the id ``node`` (``claim``: unique to that process)."""
+        return f"{self.prefix}/identity/{check_name(node, 'node')}/{check_name(claim, 'claim')}"
+
+    def identities(self, node: str) -> str:
+        """Every process's claim of the id ``node``."""
+        return f"{self.prefix}/identity/{check_name(node, 'node')}/*"
+
+    def claim_of(self, key: str) -> str | None:
+        """The claim chunk of an identity token key of this factory, or None if ``key`` is not one."""
+        parts = str(key).split("/")
+        prefix = self.prefix.split("/")
+        if parts[: len(prefix)] != prefix or len(parts) != len(prefix) + 3 or parts[len(prefix)] != "identity":
+            return None
+        return parts[-1] or None
 
     def alive_all(self) -> str:
         """Every node's liveliness token."""

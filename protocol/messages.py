@@ -20,6 +20,7 @@ __all__ = [
     "MAX_INT",
     "MAX_MESSAGE_BYTES",
     "MAX_PATH",
+    "MAX_TOKEN_CHARS",
     "MESSAGE_TYPES",
     "VERSION",
     "Blocker",
@@ -36,6 +37,9 @@ __all__ = [
     "ReleaseAck",
     "Relinquish",
     "Request",
+    "Sync",
+    "SyncState",
+    "VersionMismatch",
     "decode",
     "encode",
     "request_id",
@@ -49,10 +53,23 @@ MAX_ID_CHARS = 128
 MAX_AREAS = 1024
 MAX_PATH = 256
 MAX_INT = 2**53 - 1
+MAX_TOKEN_CHARS = 8192  # an operator's authorization of a force-release (certificate and signature, base64)
 
 
 class MalformedMessage(ProtocolError):
     """Bytes that are not a well-formed message of this protocol version (dropped and counted by the node)."""
+
+
+class VersionMismatch(MalformedMessage):
+    """A well-formed JSON object of another wire version ``version`` (``None``: no integer ``v``): the peer speaks
+    another protocol; the node refuses its messages and says so once per peer."""
+
+    def __init__(self, version: object) -> None:
+        self.version = version
+        super().__init__(
+            f"unknown protocol version {version!r}: the peer speaks version {version!r}, this node speaks version "
+            f"{VERSION}"
+        )
 
 
 @dataclass(frozen=True)
@@ -202,6 +219,7 @@ class ForceRelease(Message):
 
     courier: str
     op: str
+    auth: str = ""  # the operator's signed authorization (`minifab.protocol.operator_auth`; "" without TLS)
 
     TAG: ClassVar[str] = "force"
 
@@ -216,6 +234,40 @@ class ForceAck(Message):
     TAG: ClassVar[str] = "force_ack"
 
 
+@dataclass(frozen=True)
+class Sync(Message):
+    """A starting node → every peer: what do you know of me? ``store`` names the node's store (random, new with
+    every store and after a detected loss); ``recover`` = 1: the node lost its state and abstains until every peer
+    answered (a peer then withdraws its pending requests once per ``store``, see docs/protocol.md "Lost state")."""
+
+    store: int
+    recover: int
+    inc: int
+
+    TAG: ClassVar[str] = "sync"
+
+
+@dataclass(frozen=True)
+class SyncState(Message):
+    """Peer → the node that sent `Sync` with ``store``: the newest incarnation ``vinc`` of it, one past the highest
+    request seq ``vseq`` and vote number ``vgrant`` of it this peer knows; this peer's ``held`` requests and those
+    it recovers (``maybe`` held), as [rid, ts, areas]; the grants this peer (a voter) holds for the node's requests
+    (``mine``) and the node's requests waiting here (``waits``); this peer's force-released incarnations
+    (``forced``)."""
+
+    store: int
+    vinc: int
+    vseq: int
+    vgrant: int
+    held: tuple[tuple[str, int, frozenset[str]], ...]
+    maybe: tuple[tuple[str, int, frozenset[str]], ...]
+    mine: tuple[tuple[str, int, frozenset[str]], ...]
+    waits: tuple[tuple[str, int, frozenset[str]], ...]
+    forced: tuple[tuple[str, int], ...]
+
+    TAG: ClassVar[str] = "state"
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Request,
     Grant,
@@ -228,6 +280,8 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     Probe,
     ForceRelease,
     ForceAck,
+    Sync,
+    SyncState,
 )
 _BY_TAG: dict[str, type[Message]] = {cls.TAG: cls for cls in MESSAGE_TYPES}
 _WIRE_NAMES = {"sender": "s", "lc": "c"}
@@ -248,6 +302,17 @@ _KIND: dict[str, str] = {
     "courier": "id",
     "op": "id",
     "via": "rid",
+    "store": "int",
+    "recover": "int",
+    "vinc": "int",
+    "vseq": "int",
+    "vgrant": "int",
+    "held": "holdings",
+    "maybe": "holdings",
+    "mine": "holdings",
+    "waits": "holdings",
+    "forced": "pairs",
+    "auth": "token",
 }
 _FIELDS: dict[type[Message], tuple[str, ...]] = {cls: tuple(f.name for f in fields(cls)) for cls in MESSAGE_TYPES}
 
@@ -261,6 +326,10 @@ def _to_json(kind: str, value: Any) -> Any:
         return sorted(value)
     if kind == "path":
         return [[b.courier, b.rid, b.ts] for b in value]
+    if kind == "holdings":
+        return [[rid, ts, sorted(areas)] for rid, ts, areas in value]
+    if kind == "pairs":
+        return [list(item) for item in value]
     return value
 
 
@@ -275,7 +344,9 @@ def encode(message: Message) -> bytes:
     obj: dict[str, Any] = {"v": VERSION, "t": message.TAG}
     for name, wire, kind in _LAYOUT[type(message)]:
         value = getattr(message, name)
-        obj[wire] = value if kind in ("id", "int", "rid") else _to_json(kind, value)
+        if kind == "token" and not value:
+            continue  # an absent authorization is left out: the plain wire form is unchanged
+        obj[wire] = value if kind in ("id", "int", "rid", "token") else _to_json(kind, value)
     data = _ENCODER.encode(obj).encode()
     if len(data) > MAX_MESSAGE_BYTES:
         raise MalformedMessage(f"{message.TAG} message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}")
@@ -336,9 +407,45 @@ def _path(value: Any, where: str) -> tuple[Blocker, ...]:
     return tuple(out)
 
 
-_PARSE = {"id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path}
+def _holdings(value: Any, where: str) -> tuple[tuple[str, int, frozenset[str]], ...]:
+    if not isinstance(value, list) or len(value) > MAX_PATH:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [rid, ts, areas] entries")
+    out = []
+    for item in value:
+        if not isinstance(item, list) or len(item) != 3:
+            raise MalformedMessage(f"{where}: entry {item!r} is not [rid, ts, areas]")
+        out.append((_rid(item[0], where), _int(item[1], where), _areas(item[2], where)))
+    if len({rid for rid, _, _ in out}) != len(out):
+        raise MalformedMessage(f"{where}: repeated request id")
+    return tuple(out)
+
+
+def _pairs(value: Any, where: str) -> tuple[tuple[str, int], ...]:
+    if not isinstance(value, list) or len(value) > MAX_PATH:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [courier, incarnation] entries")
+    out = []
+    for item in value:
+        if not isinstance(item, list) or len(item) != 2:
+            raise MalformedMessage(f"{where}: entry {item!r} is not [courier, incarnation]")
+        out.append((_id(item[0], where), _int(item[1], where)))
+    return tuple(out)
+
+
+def _token(value: Any, where: str) -> str:
+    if not isinstance(value, str) or len(value) > MAX_TOKEN_CHARS or not (value.isascii() and value.isprintable()):
+        raise MalformedMessage(f"{where}: expected at most {MAX_TOKEN_CHARS} printable ASCII characters")
+    return value
+
+
+_PARSE = {
+    "token": _token,
+    "id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path, "holdings": _holdings, "pairs": _pairs,
+}
 _DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
 _EXPECTED_KEYS = {cls: frozenset({"v", "t", *(wire for _, wire, _ in layout)}) for cls, layout in _LAYOUT.items()}
+_OPTIONAL_KEYS = {  # keys that may be absent (an empty authorization)
+    cls: frozenset(wire for _, wire, kind in layout if kind == "token") for cls, layout in _LAYOUT.items()
+}
 _PARSERS = {
     cls: tuple((name, wire, _PARSE[kind], f"{cls.TAG}.{name}") for name, wire, kind in layout)
     for cls, layout in _LAYOUT.items()
@@ -363,16 +470,16 @@ def decode(data: bytes, sender: str | None = None) -> Message:
         raise MalformedMessage("message is not a JSON object")
     version = obj.get("v")
     if type(version) is not int or version != VERSION:
-        raise MalformedMessage(f"unknown protocol version {version!r} (this node speaks {VERSION})")
+        raise VersionMismatch(version)
     tag = obj.get("t")
     cls = _BY_TAG.get(tag) if isinstance(tag, str) else None
     if cls is None:
         raise MalformedMessage(f"unknown message type {tag!r}")
     expected = _EXPECTED_KEYS[cls]
-    if obj.keys() != expected:
-        extra, missing = sorted(set(obj) - expected), sorted(expected - set(obj))
+    if obj.keys() != expected and not (obj.keys() <= expected and expected - obj.keys() <= _OPTIONAL_KEYS[cls]):
+        extra, missing = sorted(set(obj) - expected), sorted(expected - set(obj) - _OPTIONAL_KEYS[cls])
         raise MalformedMessage(f"{tag} message: unexpected keys {extra}, missing keys {missing}")
-    message = cls(**{name: parse(obj[wire], where) for name, wire, parse, where in _PARSERS[cls]})
+    message = cls(**{name: parse(obj[wire], where) for name, wire, parse, where in _PARSERS[cls] if wire in obj})
     if sender is not None and message.sender != sender:
         raise MalformedMessage(f"{tag} message claims sender {message.sender!r} but came from {sender!r}")
     if isinstance(message, _OWN_RID) and request_owner(message.rid) != message.sender:  # type: ignore[attr-defined]

@@ -25,6 +25,7 @@ object                  state and decisions                                     
 `Voter`                 ballots, grants, queue, scheduling, inquiries, tombstones           ``voter.py``
 `Prober`                deadlock probe rounds and forwarding                                ``prober.py``
 `ForceReleaser`         force-release operations and their handling                         ``force_release.py``
+`Resync`                the start check against the peers, the recovery of lost state       ``recovery.py``
 `NodeContext` & co.     membership, Lamport clock, incarnation, counters, the event         ``context.py``
 ======================  ==================================================================  ===================
 
@@ -42,7 +43,9 @@ The core keeps three rules:
 
 Restart (`start`) restores each role from the store in a fixed order — the voter (and its reconciliation echo of
 every persisted vote), the force-release operations, the removal record, then the requester (withdrawal or recovery
-of pending requests, resumed releases, ghost releases) — as one event that always commits.
+of pending requests, resumed releases, ghost releases), then the start check or, for a store that lost its state,
+the recovery from the peers (``recovery.py``) — as one event that always commits. The store's records are checked
+first (`check_state`): an inconsistent store refuses to start, naming the file and the damage.
 """
 
 from __future__ import annotations
@@ -56,7 +59,8 @@ from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.context import Incarnations, Membership, NodeContext
 from minifab.protocol.errors import ProtocolError
-from minifab.protocol.force_release import ForceReleaser
+from minifab.protocol.force_release import ForceAuthorizer, ForceReleaser
+from minifab.protocol.ingress import DropLog, IngressGuard
 from minifab.protocol.messages import (
     VERSION,
     ForceAck,
@@ -72,12 +76,16 @@ from minifab.protocol.messages import (
     ReleaseAck,
     Relinquish,
     Request,
+    Sync,
+    SyncState,
+    VersionMismatch,
     decode,
 )
 from minifab.protocol.outputs import Granted, Output, Send
 from minifab.protocol.prober import Prober
+from minifab.protocol.recovery import Resync, check_state
 from minifab.protocol.requester import Requester, RequestState, RetransmitTimeout
-from minifab.protocol.store import Batch, Store
+from minifab.protocol.store import Batch, Store, new_store_id
 from minifab.protocol.voter import Voter, VoterView
 
 __all__ = ["ReservationNode"]
@@ -106,7 +114,9 @@ class ReservationNode:
         config: NodeConfig = _DEFAULT_CONFIG,
         *,
         voters: Iterable[str] | None = None,
+        force_authority: ForceAuthorizer | None = None,
     ) -> None:
+        """``force_authority``: checks the operator's authorization of every ``ForceRelease`` (None: believe any)."""
         membership = Membership.of(node_id, roster, voters if voters is not None else config.voters)
         self.membership = membership
         self.node_id = node_id
@@ -131,7 +141,15 @@ class ReservationNode:
             ctx, config, conflicts, self._rto, self._incarnations, local_blockers=self._voter.waiting_blockers
         )
         self._prober = Prober(ctx, config, self._requester)
-        self._forcer = ForceReleaser(ctx, config, self._rto, self._incarnations, self._requester, self._voter)
+        self._guard = IngressGuard(membership.roster, conflicts.areas)  # bounds of hostile input (ingress.py)
+        self._drops = DropLog(_log, node_id, self._guard.bounds.warn_interval)
+        self._forcer = ForceReleaser(
+            ctx, config, self._rto, self._incarnations, self._requester, self._voter, force_authority
+        )
+        self._resync = Resync(
+            ctx, config, self._rto, self._incarnations, self._requester, self._voter,
+            getattr(store, "new_identity", new_store_id),
+        )
         self._handlers: dict[type[Message], Callable[[Any, float], None]] = {
             Request: self._voter.on_request,
             Grant: self._requester.on_grant,
@@ -144,6 +162,8 @@ class ReservationNode:
             Probe: self._prober.on_probe,
             ForceRelease: self._forcer.on_force,
             ForceAck: self._forcer.on_force_ack,
+            Sync: self._resync.on_sync,
+            SyncState: self._resync.on_state,
         }
 
     # ------------------------------------------------------------------------------------------------ views
@@ -173,6 +193,12 @@ class ReservationNode:
     def ghost_requests(self) -> frozenset[str]:
         """Request ids released at the last start: sent (maybe) but never persisted, so never granted."""
         return self._requester.ghost_requests
+
+    @property
+    def lost_state(self) -> bool:
+        """The store lost its state (or was rolled back) and the node is recovering it from its peers: its voter
+        abstains and new requests are refused (``recovery.py``)."""
+        return self._resync.recovering
 
     @property
     def flush_after_request(self) -> bool:
@@ -205,6 +231,7 @@ class ReservationNode:
         return {
             "node": self.node_id,
             "incarnation": self._ctx.incarnation,
+            "incarnations": dict(sorted(self._incarnations.newest.items())),  # of the others, as heard (force-release)
             "voters": list(self.voters),
             "quorum": self.quorum,
             "retransmit_timeout_s": self._rto.current(),
@@ -216,6 +243,7 @@ class ReservationNode:
             "voter_queue": voter.snapshot_queue(),
             "peers_alive": dict(sorted(self.alive.items())),
             "counters": dict(sorted(self.counters.items())),
+            "lost_state": self._resync.recovering,
         }
 
     # ------------------------------------------------------------------------------------------ entry points
@@ -228,6 +256,7 @@ class ReservationNode:
         if self._started:
             raise ProtocolError(f"node {self.node_id!r} is already started")
         state = self.store.load()
+        check_state(state, self.membership, self.conflicts)  # StoreDamaged: names the file and the damage
         self._started = True
 
         def run() -> None:
@@ -237,6 +266,8 @@ class ReservationNode:
             ctx.incarnation = meta.get("incarnation", 0) + 1
             next_seq = meta.get("next_seq", 0)  # the end of the reserved block
             durable_seq = meta.get("durable_seq", next_seq)
+            if state.amnesic:  # its request ids are not known: none is a ghost (the recovery releases what it must)
+                durable_seq = next_seq
             ctx.clock = meta.get("lamport", 0)
             ctx.batch.set_meta("incarnation", ctx.incarnation)
             self._voter.restore(state.grants, state.tombstones, state.low_water, meta.get("next_grant", 0))
@@ -244,6 +275,7 @@ class ReservationNode:
             self._incarnations.forced.update(state.forced)
             for rid in self._requester.restore(state.own, next_seq, durable_seq, now):
                 self._prober.arm(rid, now)
+            self._resync.start(state, now)  # lost state: recover it from the peers; else check the store with them
 
         return self._event(now, run)
 
@@ -279,14 +311,26 @@ class ReservationNode:
         counters["received"] += 1
         if sender not in self.peers:
             counters["unknown_sender"] += 1
-            _log.warning("%s: dropped a message from %r, not a roster peer", self.node_id, sender)
+            self._drops.drop("unknown_sender", sender, "not a roster peer", now)
             return []
         try:
             message = decode(data, sender=sender)
+        except VersionMismatch as error:
+            counters["malformed"] += 1
+            counters["wrong_version"] += 1
+            self._drops.once("wrong_version", sender, f"refused the messages of peer {sender!r}: {error}")
+            return []
         except MalformedMessage as error:
             counters["malformed"] += 1
-            _log.warning("%s: dropped a malformed message from %r: %s", self.node_id, sender, error)
+            self._drops.drop("malformed", sender, str(error), now)
             return []
+        bad = self._guard.check(message, self._ctx.clock)  # before anything is handled or persisted
+        if bad is not None:
+            counters["out_of_bounds"] += 1
+            counters[f"out_of_bounds_{bad[0]}"] += 1
+            self._drops.drop(f"out-of-bounds ({bad[0]})", sender, f"{message.TAG}: {bad[1]}", now)
+            return []
+        self._guard.accept(message)
         counters[f"received_{message.TAG}"] += 1
         return self._event(now, lambda: self._dispatch(message, now))
 
@@ -315,6 +359,7 @@ class ReservationNode:
             self._prober.next_deadline(self._requester.holding()),
             self._forcer.next_deadline(removed),
             self._voter.next_deadline(),
+            self._resync.next_deadline(),
         )
         times = [t for t in candidates if t is not None]
         return min(times) if times else None
@@ -329,14 +374,17 @@ class ReservationNode:
         if alive and was is False:
             self._requester.peer_back(peer, now)
             self._forcer.peer_back(peer, now)
+            self._resync.peer_back(peer, now)
         return self.tick(now)
 
-    def force_release(self, courier: str, now: float) -> list[Output]:
-        """Operator: drop every grant and request of ``courier`` everywhere (only after removing it physically)."""
+    def force_release(self, courier: str, now: float, auth: str = "") -> list[Output]:
+        """Operator: drop every grant and request of ``courier`` everywhere (only after removing it physically);
+        ``auth``: the operator's authorization (`ProtocolError` if this node has a force authority it fails)."""
         self._require_started()
         if courier not in self.roster:
             raise ProtocolError(f"force-release: courier {courier!r} is not in the roster {list(self.roster)}")
-        return self._event(now, lambda: self._forcer.force_release(courier, now))
+        self._forcer.check(courier, auth)
+        return self._event(now, lambda: self._forcer.force_release(courier, now, auth))
 
     # ----------------------------------------------------------------------------------------- event plumbing
     def _require_started(self) -> None:
@@ -419,3 +467,4 @@ class ReservationNode:
                 requester.retransmit_release(own, now, removed)
         self._forcer.tick(now, removed)
         self._voter.tick(now)
+        self._resync.tick(now)

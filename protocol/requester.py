@@ -66,6 +66,7 @@ from minifab.protocol.store import Batch
 __all__ = ["OwnRequest", "RequestState", "Requester", "RetransmitTimeout", "RttEstimator"]
 
 _RESTARTED = "restarted before the grant; request again"
+_RECOVERING = "recovering lost state; request again"
 
 
 class RequestState(Enum):
@@ -195,6 +196,8 @@ class Requester:
         self.next_seq = 0  # the next request's seq; every lower id was handed out (or skipped at a restart)
         self.seq_reserved = 0  # ids below this are reserved on disk (meta next_seq): next_seq ≤ seq_reserved
         self.ghost_requests: frozenset[str] = frozenset()  # ids released at start: sent (maybe) but never persisted
+        self.recovering_state = False  # the store lost its state (recovery.py): new requests are refused
+        self.vote_seen: dict[str, int] = {}  # voter -> one past the highest vote number received from it
 
     # ------------------------------------------------------------------------------------------------- views
     def held(self) -> frozenset[str]:
@@ -318,6 +321,10 @@ class Requester:
         ctx = self._ctx
         seq = self.next_seq
         rid = request_id(self._me, seq)
+        if self.recovering_state:  # the ids in use are not known yet (recovery.py): this one is never sent
+            ctx.counters["refused"] += 1
+            ctx.emit(Refused(rid, wanted, _RECOVERING))
+            return None
         self.next_seq += 1
         if self.next_seq > self.seq_reserved:  # reserve a block of ids: unique forever, one commit per block
             self.seq_reserved = seq + max(1, self._config.seq_block)
@@ -372,6 +379,70 @@ class Requester:
                 self.begin_release(own, frozenset(), now)
         if gone:
             ctx.emit(Released(gone))
+
+    # ------------------------------------------------------------------------------------- lost state
+    def voter_lost_state(self, voter: str, now: float) -> None:
+        """``voter`` lost its state (recovery.py): withdraw every pending request (it may count a forgotten vote of
+        that voter) and move the recovering ones (maybe held: never withdrawn) to a new incarnation, so that only
+        answers to it count for them."""
+        ctx = self._ctx
+        recovering = [o for o in self.own.values() if o.state is RequestState.PENDING and o.recovering]
+        for own in [o for o in self.own.values() if o.state is RequestState.PENDING and not o.recovering]:
+            ctx.counters["withdrawn_voter_lost_state"] += 1
+            ctx.counters["refused"] += 1
+            ctx.emit(Refused(own.rid, own.areas, f"voter {voter} lost its state; request again"))
+            self.begin_release(own, frozenset(), now)
+        if recovering:
+            ctx.incarnation += 1
+            ctx.batch.set_meta("incarnation", ctx.incarnation)
+            ctx.must_commit = True
+            for own in recovering:
+                own.votes.clear()
+                own.denied.clear()
+                own.queued.clear()
+                self.ask_voters(own, now, sample=False)
+
+    def resume_ids(self, seen: int) -> None:
+        """After a recovery: request ids continue above ``seen`` (one past the highest any peer knows)."""
+        self.next_seq = max(self.next_seq, seen)
+        self.seq_reserved = self.next_seq + max(1, self._config.seq_block)
+        self._ctx.batch.set_meta("next_seq", self.seq_reserved)
+        self._ctx.batch.set_meta("durable_seq", self.next_seq)
+
+    def adopt_held(self, rid: str, ts: int, areas: frozenset[str], now: float) -> None:
+        """After a recovery: a request of this courier that a quorum may have granted is held (the courier may be
+        in its areas): `Granted`; the agents layer releases what it does not occupy."""
+        ctx = self._ctx
+        own = OwnRequest(rid, request_seq(rid), ts, areas, RequestState.HELD, areas, now)
+        self.own[rid] = own
+        self.next_seq = max(self.next_seq, own.seq + 1)
+        ctx.batch.put_own(rid, own.record())
+        ctx.counters["adopted_held"] += 1
+        ctx.emit(Granted(rid, areas))
+
+    def adopt_recovering(self, rid: str, ts: int, areas: frozenset[str], now: float) -> None:
+        """After a recovery: a request of this courier that was held only if this node's own forgotten vote was
+        given is asked of the voters again, like a lazy request found pending at a restart (`recovering`)."""
+        ctx = self._ctx
+        own = OwnRequest(
+            rid, request_seq(rid), ts, areas, RequestState.PENDING, areas, now, lazy=True, recovering=True
+        )
+        self.own[rid] = own
+        self.next_seq = max(self.next_seq, own.seq + 1)
+        ctx.batch.put_own(rid, own.record())
+        ctx.counters["recovering"] += 1
+        self.ask_voters(own, now, sample=False)
+
+    def release_lost(self, rids: list[str], now: float) -> None:
+        """After a recovery: release everywhere this courier's requests that voters still know but that cannot be
+        held (no quorum may have granted them), so that no vote for them lingers."""
+        for rid in rids:
+            if rid in self.own:
+                continue
+            lost = OwnRequest(rid, request_seq(rid), self._ctx.clock, frozenset(), RequestState.DONE, frozenset(), now)
+            self.own[rid] = lost
+            self._ctx.counters["lost_releases"] += 1
+            self.begin_release(lost, frozenset(), now)
 
     # ------------------------------------------------------------------------------------------ sending
     def ask_voters(self, own: OwnRequest, now: float, targets: list[str] | None = None, sample: bool = True) -> None:
@@ -438,6 +509,10 @@ class Requester:
         ctx = self._ctx
         own = self._own_request(msg.rid)
         voter = msg.sender
+        if msg.grant >= self.vote_seen.get(voter, 0):
+            self.vote_seen[voter] = msg.grant + 1
+        if self.recovering_state:
+            return  # this courier's requests are not known yet: the recovery adopts or releases them
         if own is None and request_owner(msg.rid) == self._me and request_seq(msg.rid) < self.next_seq:
             # A vote for a request finished long ago (a voter restored it, or a late duplicate): free it.
             ctx.counters["stale_grants"] += 1

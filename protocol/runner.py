@@ -10,6 +10,11 @@ Outputs are dispatched by class (``Send``, ``Granted``, ``Refused``, ``Deadlock`
 any other output is only published), so a fake node in tests returns those same classes. The voter committee is the
 node's business (``ReservationNode(..., voters=...)``): a ``Send`` to one voter is an ordinary unicast, and the
 snapshot answered to ``reservations`` queries carries the node's ``voters`` and ``quorum``.
+
+Storage faults: a store that cannot start (`StoreDamaged`, `StoreLocked`, `StoreFailure` from the node's ``start``)
+ends `NodeRunner.start` with that error. A write that fails later (`StoreFailure`: disk full, I/O error) is logged
+once; the node is never called again (no spin, no flood), the transport closes — the liveliness token goes, so an
+operator can force-release the courier — and `StoreFailed` is published for the agents layer to stop the courier.
 """
 
 from __future__ import annotations
@@ -26,9 +31,11 @@ from typing import Any
 from minifab.protocol.errors import ProtocolError
 from minifab.protocol.keys import check_name
 from minifab.protocol.outputs import Deadlock, Granted, Refused, Send
+from minifab.protocol.store import StoreFailure
 from minifab.protocol.transport import Handlers, Responder, Transport
 
-__all__ = ["AcquireTimedOut", "ForceReleased", "NodeRunner", "PeerChange", "RunnerStats", "to_jsonable"]
+__all__ = ["AcquireTimedOut", "ForceReleased", "IdentityConflict", "NodeRunner", "PeerChange", "RunnerStats",
+           "StoreFailed", "to_jsonable"]
 
 _log = logging.getLogger("minifab.protocol.runner")
 
@@ -39,6 +46,24 @@ class PeerChange:
 
     peer: str
     alive: bool
+
+
+@dataclass(frozen=True)
+class IdentityConflict:
+    """Another process claims this node's id (`ZenohTransport` identity tokens); ``newer``: this process claimed it
+    later, so it is the one that must stop (the agents layer stops it)."""
+
+    claim: str
+    newer: bool
+
+
+@dataclass(frozen=True)
+class StoreFailed:
+    """The node's store could not be written (disk full, I/O error; ``message`` names the file): the node answers
+    nothing more, keeps what it holds, and the runner closed the transport (its liveliness token is withdrawn, so
+    an operator can force-release the courier). The agents layer stops the courier."""
+
+    message: str
 
 
 @dataclass(frozen=True)
@@ -116,6 +141,8 @@ class NodeRunner:
         self._alive: set[str] = set()
         self._reschedule_pending = False
         self.closed = False
+        self.failed = ""  # why the store failed (`StoreFailed`): the node is never called again
+        self._stop_task: asyncio.Task[None] | None = None
 
     @property
     def node_id(self) -> str:
@@ -132,9 +159,18 @@ class NodeRunner:
         """Open the transport, then start the node (its first outputs may already be sends)."""
         self._loop = asyncio.get_running_loop()
         self.transport.open(
-            self._loop, Handlers(on_message=self._on_message, on_peer=self._on_peer, on_query=self._on_query)
+            self._loop,
+            Handlers(on_message=self._on_message, on_peer=self._on_peer, on_query=self._on_query,
+                     on_identity=self._on_identity),
         )
-        self._step(lambda now: self.node.start(now))
+        try:  # a store that cannot start (damaged, or not writable) ends the start: nothing is answered
+            outputs = list(self.node.start(self.clock()) or [])
+        except ProtocolError as error:
+            self.closed = True
+            self.failed = str(error)
+            self.transport.close()
+            raise  # the caller says it, once
+        self._apply(outputs)
 
     async def stop(self) -> None:
         """Cancel timers and pending acquisitions, close the transport (never from inside a callback)."""
@@ -170,8 +206,14 @@ class NodeRunner:
     def submit(self, areas: Sequence[str]) -> Any:
         """Send the request now; the answer is awaited with `wait_for`."""
         assert self._loop is not None, "runner not started"
+        if self.failed:
+            raise StoreFailure(self.failed)
         now = self.clock()
-        request_id, outputs = self.node.request(tuple(areas), now)
+        try:
+            request_id, outputs = self.node.request(tuple(areas), now)
+        except StoreFailure as error:
+            self._store_failed(error)
+            raise
         self._waiting.setdefault(request_id, self._loop.create_future())
         self._apply(outputs)
         if getattr(self.node, "flush_after_request", False):  # write the record while the request is in flight
@@ -205,10 +247,14 @@ class NodeRunner:
         """Abandon a pending request (its waiter gets the node's ``Refused``)."""
         self._step(lambda now: self.node.withdraw(request_id, now))
 
-    def force_release(self, courier: str) -> int:
-        """Operator action: drop every grant this node holds for ``courier`` (logged)."""
+    def force_release(self, courier: str, auth: str = "") -> int:
+        """Operator action: drop every grant this node holds for ``courier`` (logged); ``auth``: the operator's
+        signed authorization (`minifab.protocol.operator_auth`), which a node with a force authority requires."""
         _log.warning("operator force-release of courier %s at node %s", courier, self.node_id)
-        outputs = list(self.node.force_release(courier, self.clock()) or [])  # ProtocolError: bad courier
+        now = self.clock()
+        # ProtocolError: bad courier, or an authorization the node's force authority refuses
+        outputs = list((self.node.force_release(courier, now, auth) if auth else self.node.force_release(courier, now))
+                       or [])
         self._apply(outputs)
         self._publish(ForceReleased(courier, len(outputs)))
         return len(outputs)
@@ -220,6 +266,9 @@ class NodeRunner:
             snap = {"snapshot": snap}
         snap.setdefault("node", self.node_id)
         snap["alive_peers"] = sorted(self._alive)
+        stats = getattr(self.transport, "stats", None)
+        if hasattr(stats, "__dataclass_fields__"):
+            snap["transport"] = to_jsonable(stats)  # what the transport dropped before the node saw it
         return snap
 
     def events(self) -> AsyncIterator[Any]:
@@ -240,10 +289,13 @@ class NodeRunner:
     # ------------------------------------------------------------------------------------------ internals
     def _step(self, call: Callable[[float], Any]) -> list[Any]:
         """Run one node call with the current time, apply its outputs, reschedule the tick."""
-        if self.closed:
+        if self.closed or self.failed:
             return []
         try:
             result = call(self.clock())
+        except StoreFailure as error:
+            self._store_failed(error)
+            return []
         except Exception:
             self.stats.node_errors += 1
             _log.exception("node %s raised; input dropped", self.node_id)
@@ -251,6 +303,24 @@ class NodeRunner:
         outputs = list(result or [])
         self._apply(outputs)
         return outputs
+
+    def _store_failed(self, error: StoreFailure) -> None:
+        """Say once what happened and where; never call the node again; withdraw the liveliness token (the
+        transport closes, from the loop, outside any callback) and tell the agents layer (`StoreFailed`)."""
+        if self.failed:
+            return
+        self.failed = str(error)
+        self.stats.node_errors += 1
+        _log.error(
+            "node %s stopped: %s; it keeps what it holds, answers nothing more and withdraws its liveliness token"
+            " (an operator can now force-release it)", self.node_id, self.failed,
+        )
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if self._loop is not None:
+            self._stop_task = self._loop.create_task(self.stop())
+        self._publish(StoreFailed(self.failed))
 
     def _apply(self, outputs: Iterable[Any]) -> None:
         for output in outputs:
@@ -334,6 +404,9 @@ class NodeRunner:
             self._step(lambda now: self.node.peer_liveliness(peer, alive, now))
         self._publish(PeerChange(peer, alive))
 
+    def _on_identity(self, claim: str, newer: bool) -> None:
+        self._publish(IdentityConflict(claim, newer))
+
     def _on_query(self, kind: str, subject: str, payload: bytes, responder: Responder) -> None:
         if kind == "reservations":
             try:
@@ -347,13 +420,16 @@ class NodeRunner:
         elif kind == "force-release":
             try:
                 try:
-                    courier = json.loads(payload)["courier"]
+                    request = json.loads(payload)
+                    courier, auth = request["courier"], request.get("auth", "")
                     check_name(courier, "courier")
+                    if not isinstance(auth, str):
+                        raise TypeError("auth must be a string")
                 except (ValueError, KeyError, TypeError, UnicodeDecodeError, ProtocolError) as error:
                     answer = {"node": self.node_id, "error": f"bad force-release payload: {error}"}
                 else:
                     try:
-                        count = self.force_release(courier)
+                        count = self.force_release(courier, auth)
                     except ProtocolError as error:
                         answer = {"node": self.node_id, "courier": courier, "error": str(error)}
                     else:

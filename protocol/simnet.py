@@ -147,6 +147,7 @@ class Cluster:
         # restarted courier -> areas it physically occupies that its node is still recovering (not yet held again)
         self.unrecovered: dict[str, frozenset[str]] = {}
         self._recovering: dict[str, dict[str, frozenset[str]]] = {}  # restarted courier -> requests it recovers
+        self.lost: set[str] = set()  # nodes whose store lost its state: wiped (down) or recovering from the peers
         self.removed: set[str] = set()
         self.listeners: list[OutputListener] = []
         self.violations: list[str] = []
@@ -172,6 +173,13 @@ class Cluster:
         )
         self.nodes[node] = instance
         outputs = instance.start(self.loop.now)
+        if instance.lost_state:  # it knows nothing yet: what it occupies must come back when the recovery ends
+            self.lost.add(node)
+            self._recovering[node] = {}
+            self.unrecovered[node] = physically_held
+            self._handle(node, outputs)
+            self._touched.add(node)
+            return
         recovering = instance.recovering
         self._recovering[node] = dict(recovering)
         self.unrecovered[node] = physically_held - instance.held
@@ -195,6 +203,16 @@ class Cluster:
         self._recovering.pop(node, None)
         self._timer_token[node] = self._timer_token.get(node, 0) + 1
         self._timer_at.pop(node, None)
+
+    def wipe(self, node: str) -> None:
+        """Amnesia: the crashed ``node``'s store loses every record (the store itself remains, like a deleted WAL)."""
+        if node in self.nodes:
+            raise SimulationError(f"node {node!r} must be down to lose its store")
+        store = self.stores[node]
+        if not isinstance(store, MemoryStore):
+            raise SimulationError("only a MemoryStore can be wiped")
+        store.wipe()
+        self.lost.add(node)
 
     def remove(self, node: str) -> None:
         """The courier is physically taken off the platen (crashes it if running); it never restarts."""
@@ -233,6 +251,26 @@ class Cluster:
     def _after(self, node: str, out: list[Output]) -> None:
         self._handle(node, out)
         self._touched.add(node)
+        if node in self.lost:
+            self._check_recovered(node)
+
+    def _check_recovered(self, node: str) -> None:
+        """A node that lost its state finished recovering it: it must hold again everything it physically
+        occupies (its adopted requests)."""
+        instance = self.nodes.get(node)
+        if instance is None or instance.lost_state:
+            return
+        self.lost.discard(node)
+        recovering = instance.recovering
+        maybe = frozenset().union(*recovering.values())
+        missing = self.unrecovered.get(node, frozenset()) - instance.held - maybe
+        if missing:
+            self.violations.append(
+                f"t={self.loop.now:.6f}: {node} recovered its lost state without {sorted(missing)}, which it"
+                " physically occupies"
+            )
+        self._recovering[node] = dict(recovering)
+        self.unrecovered[node] = self.unrecovered.get(node, frozenset()) & maybe
 
     def _deliver(self, sender: str, to: str, data: bytes) -> None:
         instance = self.nodes.get(to)
@@ -254,6 +292,9 @@ class Cluster:
 
     def _note_recovery(self, node: str, item: Output) -> None:
         """A restarted courier's occupied areas stay in `holdings` until held again; withdrawing one is a violation."""
+        if node in self.lost and isinstance(item, Granted):  # a request adopted by the recovery of lost state
+            self.unrecovered[node] = self.unrecovered.get(node, frozenset()) - item.areas
+            return
         rids = self._recovering.get(node)
         if not rids or getattr(item, "request_id", None) not in rids:
             return

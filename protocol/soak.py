@@ -174,6 +174,7 @@ class ScenarioConfig:
     partition_rate: float = 1.5
     removal_probability: float = 0.1  # per run: one courier is removed and force-released
     downtime: tuple[float, float] = (0.02, 0.4)
+    amnesia_probability: float = 0.0  # per crash: the store loses every record (one node at a time; see SCENARIOS)
     partition_span: tuple[float, float] = (0.05, 0.5)
 
 
@@ -201,6 +202,7 @@ class SimResult:
     voters: int = 0
     lost_in_crash: int = 0
     recovered: int = 0  # lazy requests found pending at a restart and recovered from the voters
+    storage_faults: dict[str, int] = field(default_factory=dict)  # amnesia / rollback faults injected
 
     @property
     def ok(self) -> bool:
@@ -262,6 +264,8 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
 
     crashes = partitions = 0
     fault_rng = random.Random(rng.random())
+    storage_rng = random.Random(seed * 7919 + 17)  # its own stream: the other faults of a seed are unchanged
+    storage_faults: Counter[str] = Counter()
     t = 0.0
     while config.crash_rate > 0:
         t += fault_rng.expovariate(config.crash_rate)
@@ -275,6 +279,20 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
                 return
             victim = live[int(at_seed * len(live))]
             crash(victim)
+            # One lost store at a time, none in a run with a removal, and never the store of a committee of one:
+            # what only a removed voter and a lost store knew, or only the sole voter's store, is gone for good
+            # (docs/protocol.md "Lost state", known limits).
+            sole_voter = voters is not None and voters == [victim]
+            wipe = storage_rng.random() < config.amnesia_probability and not removed and not sole_voter
+            if wipe and not cluster.lost - {victim}:
+                storage_faults["amnesia"] += 1
+                cluster.wipe(victim)
+                if victim in operators:  # its force-release was lost with its store: the operator issues it again
+                    operators.remove(victim)
+                    cluster.loop.after(0.05, reissue[0])
+                for rid in [r for r in log.open if r.rpartition("#")[0] == victim]:  # died with its records
+                    del log.open[rid]
+                    log.lost_in_crash += 1
             restart_at = min(cluster.loop.now + down, config.fault_until)
             cluster.loop.at(restart_at, lambda: victim in cluster.removed or cluster.alive(victim) or boot(victim))
 
@@ -293,6 +311,8 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         cluster.loop.at(t, lambda sides=sides: cluster.network.partition(sides))
         cluster.loop.at(min(t + span, config.fault_until), cluster.network.heal)
     removed: list[str] = []
+    operators: list[str] = []  # nodes where the operator issued a force-release
+    reissue: list[Callable[[], None]] = []
     victim = fault_rng.choice(roster) if fault_rng.random() < config.removal_probability else None
     if victim is not None and voters is not None and victim in voters and len(voters) - 1 < len(voters) // 2 + 1:
         # Removing this voter forever would leave no majority of the committee: liveness is then impossible by
@@ -312,8 +332,11 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
                 live = [x for x in roster if cluster.alive(x)]
                 if live:
                     cluster.force_release(live[0], victim)
+                    operators.append(live[0])
                 else:
                     cluster.loop.after(0.05, operator)
+
+            reissue.append(operator)
 
             # The operator acts once the removed courier's last messages have drained from the network.
             cluster.loop.after(2 * config.net.delay_max + 0.05, operator)
@@ -376,6 +399,7 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         voters=len(voters) if voters is not None else n,
         lost_in_crash=log.lost_in_crash,
         recovered=totals["recovering"],
+        storage_faults=dict(storage_faults),
     )
 
 
@@ -407,26 +431,36 @@ def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None 
     return acquire / acquisitions, total / acquisitions
 
 
+AMNESIA = 0.15
+"""Per crash, the probability that the store is wiped too, in the families where amnesia is exercised."""
+
 SCENARIOS: dict[str, ScenarioConfig] = {
-    "default": ScenarioConfig(),
+    "default": ScenarioConfig(amnesia_probability=AMNESIA),
     "clean": ScenarioConfig(
         crash_rate=0.0, partition_rate=0.0, removal_probability=0.0, net=NetConfig(drop=0.0, duplicate=0.0)
     ),
-    "contended": ScenarioConfig(nodes=(5, 7), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)),
-    "lossy": ScenarioConfig(net=NetConfig(drop=0.4, duplicate=0.3, delay_max=0.1), settle=90.0),
-    "faulty": ScenarioConfig(crash_rate=6.0, partition_rate=6.0, removal_probability=0.3, fault_until=2.0),
-    "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5)),
+    "contended": ScenarioConfig(
+        nodes=(5, 7), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4),
+        amnesia_probability=AMNESIA,
+    ),
+    "lossy": ScenarioConfig(net=NetConfig(drop=0.4, duplicate=0.3, delay_max=0.1), settle=90.0,
+                            amnesia_probability=AMNESIA),
+    "faulty": ScenarioConfig(crash_rate=6.0, partition_rate=6.0, removal_probability=0.3, fault_until=2.0,
+                             amnesia_probability=AMNESIA),
+    "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5), amnesia_probability=AMNESIA),
     "committee_contended": ScenarioConfig(
-        nodes=(5, 8), committee=(3, 5), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4)
+        nodes=(5, 8), committee=(3, 5), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4),
+        amnesia_probability=AMNESIA,
     ),
     # lazy "held" (NodeConfig.lazy_held): restarts recover requests from the voters. No removals: with a voter gone
     # for good a recovery can stall (liveness only), see docs/protocol.md "Lazy held".
+    # (no amnesia with lazy held: see docs/protocol.md "Lost state", known limits)
     "lazy": ScenarioConfig(node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0),
     "lazy_committee": ScenarioConfig(
         nodes=(4, 9), committee=(1, 5), node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0
     ),
     # thrifty requests (a quorum first, the rest on retransmission), with and without a committee
-    "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True)),
+    "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True), amnesia_probability=AMNESIA),
     "thrifty_committee": ScenarioConfig(
         nodes=(4, 9), committee=(3, 5), node=NodeConfig(thrifty=True, lazy_held=True), removal_probability=0.0
     ),

@@ -15,7 +15,10 @@ import asyncio
 import contextlib
 import json
 import logging
+import os
+import socket
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -24,10 +27,13 @@ from typing import Protocol
 import zenoh
 
 from minifab.protocol.errors import ProtocolError
+from minifab.protocol.ingress import DropLog
 from minifab.protocol.keys import FactoryKeys
+from minifab.protocol.messages import MAX_MESSAGE_BYTES
 from minifab.protocol.zenoh_config import SessionSettings, build_config
 
 __all__ = [
+    "DuplicateIdentity",
     "Handlers",
     "InMemoryHub",
     "InMemoryTransport",
@@ -52,10 +58,17 @@ class TransportError(ProtocolError):
     """The transport cannot start (bad or busy endpoint, Zenoh failure)."""
 
 
+class DuplicateIdentity(TransportError):
+    """Another process with this node's id is reachable on the network (its identity token is present)."""
+
+
 MessageHandler = Callable[[bytes, str], None]
 """``(data, sender)``: ``sender`` is the transport-level identity (from the key, not from the payload)."""
 PeerHandler = Callable[[str, bool], None]
 """``(peer, alive)`` from liveliness tokens: for liveness and telemetry, never for safety."""
+IdentityHandler = Callable[[str, bool], None]
+"""``(claim, newer)``: another process claims this node's id; ``newer``: this process claimed it later (it is the
+one that must stop)."""
 
 
 class Responder(Protocol):
@@ -76,6 +89,10 @@ def _ignore_peer(peer: str, alive: bool) -> None:
     """The default `Handlers.on_peer`: liveliness news is ignored."""
 
 
+def _ignore_identity(claim: str, newer: bool) -> None:
+    """The default `Handlers.on_identity`: the transport only logs and counts."""
+
+
 @dataclass
 class Handlers:
     """The callbacks a transport delivers to (all on the event loop's thread)."""
@@ -83,6 +100,7 @@ class Handlers:
     on_message: MessageHandler
     on_peer: PeerHandler = _ignore_peer
     on_query: QueryHandler | None = None
+    on_identity: IdentityHandler = _ignore_identity
 
 
 @dataclass
@@ -94,6 +112,9 @@ class TransportStats:
     received: int = 0
     dropped_unknown_sender: int = 0
     dropped_backlog: int = 0
+    dropped_oversize: int = 0  # payloads above MAX_MESSAGE_BYTES, dropped in the Zenoh thread, never copied
+    dropped_own_id: int = 0  # messages on a key of this node's own id: another process claims it
+    identity_conflicts: int = 0  # other processes' claims of this node's id seen while running
 
 
 class Transport(Protocol):
@@ -140,11 +161,16 @@ class ZenohTransport:
         roster: Sequence[str],
         settings: SessionSettings | None = None,
         max_backlog: int = 50_000,
+        identity_wait: float = 0.2,
     ) -> None:
+        """``identity_wait``: seconds `open` waits for other processes' claims of ``node_id`` before it claims
+        the id itself (a duplicate found then: `DuplicateIdentity`; 0: no check at open, only the detection of a
+        claim that appears later, `Handlers.on_identity`)."""
         self.keys = FactoryKeys(factory)
         self.node_id = node_id
         self.keys.alive(node_id)  # validates the name
         self.roster = tuple(roster)
+        self._peers = frozenset(self.roster) - {node_id}
         self.settings = settings or SessionSettings()
         self.stats = TransportStats()
         self.session: zenoh.Session | None = None
@@ -157,6 +183,12 @@ class ZenohTransport:
         self._inbox_lock = threading.Lock()
         self._drain_scheduled = False
         self.max_backlog = max_backlog
+        self.identity_wait = identity_wait
+        #: This process's claim of ``node_id``: start time (ns), host, pid, random; an older claim sorts first.
+        self.claim = f"{time.time_ns():020d}-{_HOST}-{os.getpid()}-{os.urandom(4).hex()}"
+        self._claim_token: zenoh.LivelinessToken | None = None
+        self._drops = DropLog(_log, node_id)
+        self._drops_lock = threading.Lock()  # the Zenoh threads share `_drops` for the drops they count
 
     # Zenoh callbacks run on Zenoh threads: they only hand over to the loop.
     def _post(self, fn: Callable[..., None], *args: object) -> None:
@@ -167,8 +199,27 @@ class ZenohTransport:
             loop.call_soon_threadsafe(fn, *args)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        """Queue the sample; wake the loop only if no drain is already scheduled (one wake-up per burst)."""
-        item = (str(sample.key_expr), sample.payload.to_bytes())
+        """Cheap checks first, in the Zenoh thread (size before copying the payload, then the key's sender); queue
+        the sample; wake the loop only if no drain is already scheduled (one wake-up per burst)."""
+        size = len(sample.payload)
+        key = str(sample.key_expr)
+        if size > MAX_MESSAGE_BYTES:
+            with self._drops_lock:
+                self.stats.dropped_oversize += 1
+                self._drops.drop("oversize", self.keys.sender_of(key) or key, f"{size} bytes > {MAX_MESSAGE_BYTES}",
+                                 time.monotonic())
+            return
+        sender = self.keys.sender_of(key)
+        if sender is None or sender == self.node_id or sender not in self._peers:
+            with self._drops_lock:
+                if sender != self.node_id:
+                    self.stats.dropped_unknown_sender += 1
+                    self._drops.drop("unknown_sender", sender or key, "not a roster peer", time.monotonic())
+                else:
+                    self.stats.dropped_own_id += 1
+                    self._drops.once("own_id", key, f"a message on {key}: another process uses this node's id")
+            return
+        item = (sender, sample.payload.to_bytes())
         with self._inbox_lock:
             if len(self._inbox) >= self.max_backlog:
                 self.stats.dropped_backlog += 1  # the protocol retransmits; memory stays bounded
@@ -184,8 +235,8 @@ class ZenohTransport:
             items = list(self._inbox)
             self._inbox.clear()
             self._drain_scheduled = False
-        for key, data in items:
-            self._deliver(key, data)
+        for sender, data in items:
+            self._deliver(sender, data)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         self._post(self._peer, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
@@ -198,13 +249,32 @@ class ZenohTransport:
         return callback
 
     # Loop-side handlers.
-    def _deliver(self, key: str, data: bytes) -> None:
-        sender = self.keys.sender_of(key)
-        if sender is None or sender == self.node_id or self._handlers is None:
-            self.stats.dropped_unknown_sender += 1
+    def _deliver(self, sender: str, data: bytes) -> None:
+        if self._handlers is None:
             return
         self.stats.received += 1
         self._handlers.on_message(data, sender)
+
+    def _on_claim(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._post(self._identity, str(sample.key_expr))
+
+    def _identity(self, key: str) -> None:
+        """Another process's claim of this node's id appeared: the newer claim's process must stop."""
+        claim = self.keys.claim_of(key)
+        if claim is None or claim == self.claim or self._handlers is None or _stale(claim):
+            return
+        self.stats.identity_conflicts += 1
+        newer = self.claim > claim
+        who = "this process claimed it later and must stop" if newer else "that process claimed it later"
+        with self._drops_lock:
+            self._drops.once("identity", claim, f"another process claims node id {self.node_id!r} ({key}): {who}")
+        self._handlers.on_identity(claim, newer)
+
+    def _claims(self, session: zenoh.Session) -> list[str]:
+        """The identity tokens of other processes claiming ``node_id`` now (waits ``identity_wait`` s at most)."""
+        replies = session.liveliness().get(self.keys.identities(self.node_id), timeout=self.identity_wait)
+        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
 
     def _peer(self, key: str, alive: bool) -> None:
         peer = self.keys.node_of_alive(key)
@@ -225,11 +295,21 @@ class ZenohTransport:
 
     # Interface.
     def open(self, loop: asyncio.AbstractEventLoop, handlers: Handlers) -> None:
-        """Open the session, declare everything; the liveliness token last (whoever sees it reaches us)."""
-        self._loop, self._handlers = loop, handlers
+        """Open the session; refuse (`DuplicateIdentity`) if another process reachable now claims this node's id;
+        declare everything, the identity claim, then the liveliness token last (whoever sees it reaches us)."""
         session = open_session(self.settings)
-        self.session = session
         keys = self.keys
+        others = [k for k in self._claims(session) if keys.claim_of(k) != self.claim and not _stale(keys.claim_of(k))
+                  ] if self.identity_wait > 0 else []
+        if others:
+            with contextlib.suppress(Exception):
+                session.close()
+            raise DuplicateIdentity(
+                f"another process with node id {self.node_id!r} is reachable on the network (identity token "
+                f"{others[0]}): refusing to start; stop that process or give this one another id"
+            )
+        self._loop, self._handlers = loop, handlers
+        self.session = session
         self._declared.append(session.declare_subscriber(keys.inbox(self.node_id), self._on_sample))
         self._declared.append(session.declare_subscriber(keys.broadcasts(), self._on_sample))
         self._declared.append(
@@ -250,6 +330,10 @@ class ZenohTransport:
             if peer != self.node_id:
                 self._publishers[peer] = session.declare_publisher(keys.directed(peer, self.node_id), **reliable)
         self._declared.append(session.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True))
+        self._claim_token = session.liveliness().declare_token(keys.identity(self.node_id, self.claim))
+        self._declared.append(
+            session.liveliness().declare_subscriber(keys.identities(self.node_id), self._on_claim, history=True)
+        )
         self._token = session.liveliness().declare_token(keys.alive(self.node_id))
 
     def send(self, to: str | None, data: bytes) -> None:
@@ -289,9 +373,11 @@ class ZenohTransport:
         if self.session is None:
             return
         self._handlers = None
-        with contextlib.suppress(Exception):
-            if self._token is not None:
-                self._token.undeclare()
+        _CLOSED_CLAIMS.add(self.claim)  # peers may still hold the token for a moment: never a duplicate of ours
+        for token in (self._token, self._claim_token):
+            with contextlib.suppress(Exception):
+                if token is not None:
+                    token.undeclare()
         for entity in [*self._declared, *self._publishers.values()]:
             with contextlib.suppress(Exception):
                 entity.undeclare()  # type: ignore[attr-defined]
@@ -300,6 +386,35 @@ class ZenohTransport:
         with contextlib.suppress(Exception):
             self.session.close()
         self.session = None
+
+
+#: When this process imported the transport (claims of this host and pid made before are a former process's).
+_PROCESS_START_NS = time.time_ns()
+#: Claims of transports of this process that were closed (a node restarted in the same process is not refused).
+_CLOSED_CLAIMS: set[str] = set()
+#: This host's name as a key chunk (in identity claims).
+_HOST = "".join(ch if ch.isalnum() or ch in "-._" else "_" for ch in socket.gethostname()) or "host"
+
+
+def _stale(claim: str | None) -> bool:
+    """Whether ``claim`` was made by a process of this host that is gone (its token outlives it on peers that have
+    not yet seen its links drop, e.g. after a SIGKILL), or by a transport of this process that was closed: such a
+    claim never blocks a restart."""
+    if claim in _CLOSED_CLAIMS:
+        return True
+    parts = (claim or "").split("-")
+    if len(parts) < 4 or "-".join(parts[1:-2]) != _HOST or not parts[-2].isdigit():
+        return False
+    pid = int(parts[-2])
+    if pid == os.getpid():  # this pid's former owner is gone, or the claim is this process's own (another node)
+        return parts[0].isdigit() and int(parts[0]) < _PROCESS_START_NS
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except OSError:
+        return False
+    return False
 
 
 def _collect(session: zenoh.Session, selector: str, payload: bytes, timeout: float) -> list[bytes]:

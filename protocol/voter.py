@@ -127,6 +127,7 @@ class Voter:
         self._tombs: dict[str, set[int]] = {}  # requester -> finished seqs ≥ its low-water mark (persisted)
         self._low_water: dict[str, int] = {}  # requester -> every lower seq is finished (persisted, only grows)
         self._next_grant = 0  # the next vote number (persisted as meta next_grant)
+        self.abstaining = False  # the store lost its state (recovery.py): answer no request, grant nothing
 
     # -------------------------------------------------------------------------------------- shared plumbing
     @property
@@ -170,6 +171,53 @@ class Voter:
             for b in sorted(self._waiting.values(), key=lambda b: b.priority)
         ]
 
+    @property
+    def next_grant(self) -> int:
+        """The next vote number (every number given is lower)."""
+        return self._next_grant
+
+    def about(
+        self, courier: str
+    ) -> tuple[list[tuple[str, int, frozenset[str]]], list[tuple[str, int, frozenset[str]]], int]:
+        """What this voter knows of ``courier``'s requests (a `SyncState` answer, recovery.py): its grants
+        ``(rid, ts, areas)``, its waiting ballots, and one past the highest request seq of it known here."""
+        grants = [(b.rid, b.ts, b.areas) for b in self._grants.values() if b.requester == courier]
+        waits = [(b.rid, b.ts, b.areas) for b in self._waiting.values() if b.requester == courier]
+        seqs = [b.seq for t in (self._grants, self._waiting) for b in t.values() if b.requester == courier]
+        seqs.extend(self._tombs.get(courier, ()))
+        top = max(seqs, default=-1) + 1
+        return grants, waits, max(top, self._low_water.get(courier, 0))
+
+    def resume_numbers(self, seen: int) -> None:
+        """After a recovery: vote numbers continue above ``seen`` (one past the highest any peer received)."""
+        if seen > self._next_grant:
+            self._next_grant = seen
+        self._batch.set_meta("next_grant", self._next_grant)
+
+    def conflicts_with_grants(self, courier: str, areas: frozenset[str]) -> bool:
+        """Whether a grant here of another courier than ``courier`` conflicts with ``areas``."""
+        probe = Ballot("", courier, 0, 0, 0, areas)
+        return any(True for _ in self._conflicting(probe, self._grants))
+
+    def install(self, rid: str, courier: str, ts: int, areas: frozenset[str], now: float) -> None:
+        """After a recovery: request ``rid`` of ``courier`` is held or maybe held; hold a grant for it here (never
+        sent: nobody counts it) so that this voter never grants against a vote it may have forgotten. One that
+        conflicts with a grant of another courier here (its release is then on its way) waits instead."""
+        seq = request_seq(rid)
+        finished = seq < self._low_water.get(courier, 0) or seq in self._tombs.get(courier, ())
+        if rid in self._grants or rid in self._waiting or not areas or finished:
+            return
+        ballot = Ballot(rid, courier, self._incarnations.newest.get(courier, 0), seq, ts, areas, held=True)
+        if any(True for _ in self._conflicting(ballot, self._grants)):
+            self._waiting[rid] = ballot
+            return
+        ballot.grant = self._next_grant
+        self._next_grant += 1
+        self._grants[rid] = ballot
+        self._batch.set_meta("next_grant", self._next_grant)
+        self._batch.put_grant(rid, ballot.record())
+        self.counters["installed_grants"] += 1
+
     def waiting_blockers(self, rid: str) -> tuple[Blocker, ...] | None:
         """What waiting request ``rid`` waits for here (``None``: it is not waiting here)."""
         ballot = self._waiting.get(rid)
@@ -202,6 +250,9 @@ class Voter:
         """A request (new, repeated, or asked again after the requester restarted): vote or queue it."""
         requester = msg.sender
         self._incarnations.note(requester, msg.inc)
+        if self.abstaining:
+            self._ctx.ignore("abstaining")  # lost state (recovery.py): no vote, no queue report
+            return
         self._advance_low_water(requester, msg.lwm)
         if self._stale(requester, msg.inc, msg.seq) or not msg.areas:
             self._ctx.ignore("stale_request")
@@ -277,11 +328,12 @@ class Voter:
         self._send(requester, ReleaseAck(self._me, self._ctx.clock, msg.rid, msg.keep))
         self._schedule(now)
 
-    def drop_courier(self, courier: str) -> int | None:
-        """Force-release: delete every ballot of ``courier``; the highest incarnation among them (``None``: none)."""
+    def drop_courier(self, courier: str, up_to: int | None = None) -> int | None:
+        """Force-release: delete every ballot of ``courier`` (of its incarnations up to ``up_to`` only, if given: an
+        operator's signed bound); the highest incarnation among them (``None``: none)."""
         highest: int | None = None
         for table in (self._grants, self._waiting):
-            for rid in [r for r, b in table.items() if b.requester == courier]:
+            for rid in [r for r, b in table.items() if b.requester == courier and (up_to is None or b.inc <= up_to)]:
                 inc = table[rid].inc
                 highest = inc if highest is None else max(highest, inc)
                 if table is self._grants:
@@ -317,6 +369,8 @@ class Voter:
         is kept (`_status`) and computed again, through the area indexes, only for the requests near such a change
         (`_dirty`, from `_voter_tables_changed`).
         """
+        if self.abstaining:
+            return  # lost state (recovery.py): nothing is granted until the recovery ends
         grants, waiting, status = self._grants, self._waiting, self._status
         sets_conflict = self.conflicts.sets_conflict
         for rid in self._dirty:

@@ -1,4 +1,4 @@
-"""Build the `zenoh.Config` of one protocol session (peer mode).
+"""Build the `zenoh.Config` of one protocol session (peer, client or router mode).
 
 Two set-ups (see docs/transport.md):
 
@@ -6,7 +6,13 @@ Two set-ups (see docs/transport.md):
   peer's endpoint, multicast scouting off. Zenoh 1.x peers do not relay for other peers, so the mesh must be
   full; a peer keeps retrying the endpoints it cannot reach yet (fast back-off), so processes may start in any
   order and a restarted peer is reconnected.
-* a real LAN: multicast scouting on (and gossip), or ``connect`` to one or more routers.
+* a real LAN or several hosts: ``listen`` on the host's own address, ``connect`` to the other hosts' peers or to
+  routers (docs/deployment.md), or multicast scouting on (and gossip).
+
+Nothing listens on every interface unless asked: a session without ``listen`` endpoints listens nowhere (Zenoh's own
+default for a peer is ``tcp/[::]:0``). A Zenoh JSON5 file (``config_file``, ``--zenoh-config``) lies *under* the
+settings: every key `build_config` sets wins over the file's, except that an empty ``listen``/``connect`` leaves the
+file's endpoints in place.
 """
 
 from __future__ import annotations
@@ -22,15 +28,19 @@ from pathlib import Path
 import zenoh
 
 from minifab.protocol.errors import ProtocolError
+from minifab.protocol.tls import TlsSession, check_tls_endpoints, session_entries
 
 __all__ = [
     "ENDPOINT",
     "EndpointError",
     "SessionSettings",
+    "ZenohConfigError",
     "build_config",
     "check_endpoint",
     "ephemeral_port_range",
+    "file_mode",
     "free_ports",
+    "load_zenoh_file",
     "loopback_endpoint",
     "loopback_mesh",
     "parse_endpoints",
@@ -42,6 +52,47 @@ ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/\S+$")
 
 class EndpointError(ProtocolError):
     """An endpoint string Zenoh cannot use."""
+
+
+class ZenohConfigError(ProtocolError):
+    """A Zenoh configuration file (``--zenoh-config``) that cannot be read or that Zenoh rejects."""
+
+
+#: The session modes a command may ask for (``router`` is `minifab router`'s own).
+MODES = ("peer", "client", "router")
+
+
+def load_zenoh_file(path: str | Path) -> zenoh.Config:
+    """The `zenoh.Config` of the JSON5 file ``path``; `ZenohConfigError` naming the file and the problem otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise ZenohConfigError(f"--zenoh-config {path}: no such file")
+    try:
+        config = zenoh.Config.from_file(str(path))
+    except zenoh.ZError as error:
+        raise ZenohConfigError(f"--zenoh-config {path}: {_zenoh_problem(error)}") from None
+    mode = json.loads(config.get_json("mode"))
+    if mode is not None and mode not in MODES:
+        raise ZenohConfigError(f"--zenoh-config {path}: mode {mode!r}: must be one of {', '.join(MODES)}")
+    return config
+
+
+def file_mode(path: str | Path | None) -> str | None:
+    """The ``mode`` a Zenoh JSON5 file sets; None without a file or when it sets none (Zenoh's default: peer)."""
+    if path is None:
+        return None
+    mode = json.loads(load_zenoh_file(path).get_json("mode"))
+    return None if mode is None else str(mode)
+
+
+def _zenoh_problem(error: zenoh.ZError) -> str:
+    """Zenoh's message without the Rust source location it appends (``... at /path/lib.rs:1484.``)."""
+    text = " ".join(line.strip() for line in str(error).splitlines() if line.strip())
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?$", "", text)
+    serde = re.search(r'msg: "(.*)", location: Some\(Location \{ line: (\d+), column: (\d+)', text)
+    if serde:
+        return f"line {serde[2]}, column {serde[3]}: {serde[1]}"
+    return text or repr(error)
 
 
 def check_endpoint(endpoint: str, where: str = "endpoint") -> str:
@@ -67,17 +118,21 @@ class SessionSettings:
     retry_max_ms: int = 1000
     lease_ms: int | None = None
     extra: dict[str, object] = field(default_factory=dict)
+    config_file: Path | None = None  # a Zenoh JSON5 file the settings are merged over (`--zenoh-config`)
+    tls: TlsSession | None = None  # mutual TLS and the factory's access control (`--tls DIR`)
 
     def __post_init__(self) -> None:
         for endpoint in (*self.listen, *self.connect):
             check_endpoint(endpoint)
-        if self.mode not in ("peer", "client", "router"):
-            raise EndpointError(f"mode {self.mode!r}: must be one of peer, client, router")
+        if self.tls is not None:
+            check_tls_endpoints((*self.listen, *self.connect), self.tls.identity.allow_plain)
+        if self.mode not in MODES:
+            raise EndpointError(f"mode {self.mode!r}: must be one of {', '.join(MODES)}")
 
 
 def build_config(settings: SessionSettings) -> zenoh.Config:
-    """The `zenoh.Config` for ``settings``."""
-    config = zenoh.Config()
+    """The `zenoh.Config` for ``settings`` (over ``settings.config_file`` if given; `ZenohConfigError` if bad)."""
+    config = load_zenoh_file(settings.config_file) if settings.config_file is not None else zenoh.Config()
 
     def put(key: str, value: object) -> None:
         config.insert_json5(key, json.dumps(value))
@@ -85,7 +140,10 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
     put("mode", settings.mode)
     if settings.listen:
         put("listen/endpoints", list(settings.listen))
-    put("connect/endpoints", list(settings.connect))
+    elif config.get_json("listen/endpoints") == _DEFAULT_LISTEN:
+        put("listen/endpoints", [])  # not Zenoh's default tcp/[::]:0: nothing listens on every interface unasked
+    if settings.connect or settings.config_file is None:
+        put("connect/endpoints", list(settings.connect))
     # Keep retrying unreachable peers (they may start later or restart), with a short back-off.
     put("connect/timeout_ms", {"router": -1, "peer": -1, "client": 0})
     put("connect/exit_on_failure", {"router": False, "peer": False, "client": True})
@@ -101,9 +159,16 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
     put("scouting/gossip/enabled", settings.gossip_scouting)
     if settings.lease_ms is not None:
         put("transport/link/tx/lease", settings.lease_ms)
+    if settings.tls is not None:
+        for key, value in session_entries(settings.tls).items():
+            put(key, value)
     for key, value in settings.extra.items():
         put(key, value)
     return config
+
+
+#: Zenoh's default ``listen/endpoints`` (every interface), as `zenoh.Config.get_json` spells it.
+_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
 
 
 def loopback_endpoint(port: int) -> str:

@@ -11,13 +11,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import multiprocessing
+import resource
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.protocol.soak import SCENARIOS, run_seed, scenario_for, uncontended_messages
+from minifab.protocol.soak import SCENARIOS, SimResult, run_seed, scenario_for, uncontended_messages
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,6 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="scenario family; 'mixed' rotates through all of them by seed (default)",
     )
     protocol.add_argument("--json", type=Path, metavar="OUT", help="also write the figures as JSON to OUT")
+    protocol.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
     protocol.set_defaults(func=run)
 
 
@@ -43,14 +47,40 @@ def _percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
+def _children_cpu() -> float:
+    """CPU seconds of the finished worker processes."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _one(task: tuple[int, str]) -> tuple[int, str, SimResult]:
+    """One seed in a worker process (or in this one)."""
+    seed, profile = task
+    logging.getLogger("minifab.protocol").setLevel(logging.ERROR)
+    family, config = scenario_for(profile, seed)
+    return seed, family, run_seed(seed, config)
+
+
+def _results(args: argparse.Namespace) -> Iterator[tuple[int, str, SimResult]]:
+    """Every seed's result, in seed order (``--jobs`` worker processes, or this process alone)."""
+    tasks = [(seed, args.profile) for seed in range(args.first_seed, args.first_seed + args.seeds)]
+    if args.jobs == 1:
+        yield from map(_one, tasks)
+        return
+    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+        yield from pool.imap(_one, tasks, chunksize=max(1, min(64, args.seeds // (8 * args.jobs))))
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.jobs < 1 or args.jobs > 64:
+        raise InputError(f"--jobs {args.jobs}: the number of worker processes must be 1..64")
     if args.seeds < 1:
         raise InputError(f"--seeds {args.seeds}: the number of seeds must be at least 1")
     if args.first_seed < 0:
         raise InputError(f"--first-seed {args.first_seed}: seeds are non-negative")
     # Simulated operators force-release couriers by the hundred: keep the nodes' operator warnings out of the way.
     logging.getLogger("minifab.protocol").setLevel(logging.ERROR)
-    started, cpu_started = time.perf_counter(), time.process_time()
+    started, cpu_started = time.perf_counter(), time.process_time() + _children_cpu()
     violations = 0
     failing: list[dict[str, object]] = []
     times: list[float] = []
@@ -60,10 +90,11 @@ def run(args: argparse.Namespace) -> int:
     from minifab.agents.progress import progress_bar
 
     bar = progress_bar(args.seeds, "soak protocol", unit="seed")
-    for done, seed in enumerate(range(args.first_seed, args.first_seed + args.seeds), start=1):
-        family, config = scenario_for(args.profile, seed)
-        result = run_seed(seed, config)
+    storage_faults: dict[str, int] = {}
+    for done, (seed, family, result) in enumerate(_results(args), start=1):
         bar(done)
+        for kind, count in result.storage_faults.items():
+            storage_faults[kind] = storage_faults.get(kind, 0) + count
         stats = per_family.setdefault(family, {"seeds": 0, "violations": 0, "liveness_failures": 0, "grants": 0})
         stats["seeds"] += 1
         stats["violations"] += len(result.violations)
@@ -113,6 +144,8 @@ def run(args: argparse.Namespace) -> int:
         "refused": refused,
         "deadlocks_reported": deadlocks,
         "lost_in_crash": lost_in_crash,
+        "storage_faults": storage_faults,
+        "jobs": args.jobs,
         "worst_time_to_grant_s": max(times, default=0.0),
         "median_time_to_grant_s": statistics.median(times) if times else 0.0,
         "p99_time_to_grant_s": _percentile(times, 0.99),
@@ -122,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         "per_profile": per_family,
         "events": events,
         "elapsed_s": round(time.perf_counter() - started, 3),
-        "cpu_s": round(time.process_time() - cpu_started, 3),
+        "cpu_s": round(time.process_time() + _children_cpu() - cpu_started, 3),  # with the workers' CPU
     }
     print(f"soak protocol: {args.seeds} seeds (profile {args.profile}, from seed {args.first_seed})")
     print(f"  safety violations: {violations}   liveness failures: {liveness_failures}")
@@ -136,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
         f"deadlocks reported {deadlocks}"
     )
     print(f"  requests lost with their crashed process before being persisted (released at restart): {lost_in_crash}")
+    faults = ", ".join(f"{kind} {count}" for kind, count in sorted(storage_faults.items())) or "none"
+    print(f"  storage faults injected: {faults}")
     for row in uncontended:
         bound = "2(N-1)" if row["voters"] == row["agents"] else f"2K, K = {row['voters']} voters,"
         print(

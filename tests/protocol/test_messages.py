@@ -25,6 +25,8 @@ from minifab.protocol.messages import (
     ReleaseAck,
     Relinquish,
     Request,
+    Sync,
+    SyncState,
     decode,
     encode,
     request_id,
@@ -71,6 +73,15 @@ def messages(draw):
         initiator = draw(IDS)
         via = draw(rids(draw(IDS.filter(lambda c: c != sender))))
         return Probe(sender, lc, initiator, draw(paths(initiator)), via)
+    if kind is Sync:
+        return Sync(sender, lc, draw(INTS), draw(st.integers(0, 1)), draw(INTS))
+    if kind is SyncState:
+        entries = st.lists(st.tuples(rids(), INTS, AREAS), max_size=3, unique_by=lambda e: e[0])
+        return SyncState(
+            sender, lc, draw(INTS), draw(INTS), draw(INTS), draw(INTS), tuple(draw(entries)), tuple(draw(entries)),
+            tuple(draw(entries)), tuple(draw(entries)),
+            tuple(draw(st.lists(st.tuples(IDS, INTS), max_size=3))),
+        )
     return kind(sender, lc, draw(IDS), draw(IDS))
 
 
