@@ -10,12 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from minifab.agents.targets import Target, add_check_option, exit_status, report, targets_json
 from minifab.control.certify import certify
 from minifab.control.domain import ConvexDomain
 from minifab.control.hybrid import HybridController
 
 BOX = ConvexDomain.from_polygon([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]], (-0.02, 0.02))
 TARGET_US = 25.0
+TARGET_BATCH = 1_000_000
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,6 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--steps", type=int, default=20000, help="control steps per repetition (default 20000)")
     parser.add_argument("--repeat", type=int, default=5, help="repetitions; the median is reported (default 5)")
     parser.add_argument("--json", metavar="OUT", help="write the figures as JSON")
+    add_check_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -82,7 +85,13 @@ def run(args: argparse.Namespace) -> int:
           f"{s['us_per_step_velocity_only']:.2f} µs (including domain checks)")
     b = figures["batched"]
     print(f"batched (numpy), {b['couriers']} couriers: {b['courier_steps_per_second']:,.0f} courier-steps/s "
-          f"({b['courier_steps_per_cpu_second']:,.0f} per CPU second; target ≥ 1,000,000)")
+          f"({b['courier_steps_per_cpu_second']:,.0f} per CPU second; target ≥ {TARGET_BATCH:,})")
+    checks = [Target(f"one courier: ≤ {TARGET_US:g} µs per control step", f"{s['us_per_step']:.2f} µs",
+                     s["us_per_step"] <= TARGET_US),
+              Target(f"batched: ≥ {TARGET_BATCH:,} courier-steps per CPU second",
+                     f"{b['courier_steps_per_cpu_second']:,.0f}", b["courier_steps_per_cpu_second"] >= TARGET_BATCH)]
+    report(checks)
+    figures["targets"] = targets_json(checks)
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
-    return 0
+    return exit_status(checks, args.check)

@@ -4,7 +4,10 @@ For each fleet size N (1, 2, 4, 8, 16) the virtual-time fleet simulation runs N 
 missions; the bound is the sum of each courier's throughput when it runs *alone* from the same start place with the
 same mission seed. Sizes the layout cannot seat (every courier holds its start area; conflicting areas exclude each
 other) are reported as such. The real-time figure of issue 6 ("the largest number of agents this machine runs in real
-time with under 1 % control-loop overruns") comes from `minifab.agents.runtime.realtime_capacity`.
+time with under 1 % control-loop overruns") comes from `minifab.agents.runtime.realtime_capacity` (skip it with
+``--no-realtime``). ``--seeds K`` runs K seeds per size and adds their mean (``means``: throughput, bound,
+efficiency, deadlocks, ``lowest_vs_mean``); ``--blocks`` runs the brain's block reservation (issue 16). Each row
+carries ``deadlocks_detected`` / ``deadlocks_resolved``, ``wait_p50_s`` / ``wait_p99_s`` and ``efficiency``.
 """
 
 from __future__ import annotations
@@ -15,14 +18,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from minifab.agents.brain.config import BrainConfig
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
 from minifab.agents.planning.missions import RandomMissions, start_places
 from minifab.agents.runtime.realtime_capacity import realtime_bench
+from minifab.agents.targets import Target, add_check_option, exit_status, report, targets_json
 from minifab.layouts.generators import grid_toml
 from minifab.layouts.loader import bundled_layout, load_layout, resolve_layout
 
 SIZES = (1, 2, 4, 8, 16)
+#: Issue 14's goal for the real-time capacity figure (couriers on the project's 2-core machine).
+REALTIME_GOAL = 32
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -36,13 +43,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--sim-seconds", type=float, default=300.0, metavar="S")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, default=1, metavar="K",
+                        help="run seeds SEED … SEED+K-1 per fleet size and report their mean (default 1)")
+    parser.add_argument("--blocks", action="store_true",
+                        help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
+    parser.add_argument("--no-realtime", action="store_true", help="skip the real-time capacity figure")
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
+    add_check_option(parser)
     parser.set_defaults(func=run)
 
 
-def bench_row(layout, count: int, seconds: float, seed: int) -> dict:
-    sim_config = FleetConfig(couriers=count, sim_seconds=seconds, seed=seed, audit="fast")
+def bench_row(layout, count: int, seconds: float, seed: int, brain: BrainConfig | None = None) -> dict:
+    brain = brain or BrainConfig()
+    sim_config = FleetConfig(couriers=count, sim_seconds=seconds, seed=seed, audit="fast", brain=brain)
     try:
         places = start_places(layout, count, FleetSim.conflicts_of(layout), seed)
     except InputError as error:
@@ -52,14 +66,18 @@ def bench_row(layout, count: int, seconds: float, seed: int) -> dict:
     wall = time.perf_counter() - start
     alone = 0.0
     for index, place in enumerate(places):
-        solo = FleetSim(layout, FleetConfig(couriers=1, sim_seconds=seconds, seed=seed, audit="fast"),
+        solo = FleetSim(layout, FleetConfig(couriers=1, sim_seconds=seconds, seed=seed, audit="fast", brain=brain),
                         places=[place], missions=_Renamed(RandomMissions(layout, seed), f"C{index + 1}")).run()
         alone += solo["throughput_per_min"]
+    latency = fleet["acquire_latency_ms"]
     return {
-        "couriers": count, "seated": True, "sim_seconds": seconds,
+        "couriers": count, "seated": True, "sim_seconds": seconds, "seed": seed,
         "throughput_per_min": fleet["throughput_per_min"], "no_contention_per_min": round(alone, 4),
         "efficiency": round(fleet["throughput_per_min"] / alone, 4) if alone else None,
         "missions_completed": fleet["missions_completed"], "deadlocks_detected": fleet["deadlocks_detected"],
+        "deadlocks_resolved": fleet["deadlocks_resolved"],
+        "wait_p50_s": None if latency["p50"] is None else round(latency["p50"] / 1000.0, 6),
+        "wait_p99_s": None if latency["p99"] is None else round(latency["p99"] / 1000.0, 6),
         "longest_wait_s": fleet["longest_wait_s"],
         "violations": fleet["collisions"] + fleet["area_violations"] + fleet["reservation_overlaps"],
         "wall_seconds": round(wall, 3), "cache_hit_rate": fleet["cache"]["hit_rate"],
@@ -95,25 +113,66 @@ def run(args: argparse.Namespace) -> int:
     return _run(args, load_layout(resolve_layout(args.layout) if args.layout else bundled_layout("grid")))
 
 
+def mean_row(runs: list[dict]) -> dict:
+    """The mean of one fleet size's seeded runs (``runs``: `bench_row` rows, all seated), with the lowest
+    throughput relative to the mean (``lowest_vs_mean``: the issue's "no seed below 0.7× the mean")."""
+    mean = {"couriers": runs[0]["couriers"], "seated": True, "seeds": [r["seed"] for r in runs]}
+    for key in ("throughput_per_min", "no_contention_per_min", "deadlocks_detected", "deadlocks_resolved"):
+        mean[key] = round(sum(r[key] for r in runs) / len(runs), 4)
+    mean["efficiency"] = round(mean["throughput_per_min"] / mean["no_contention_per_min"], 4) \
+        if mean["no_contention_per_min"] else None
+    low = min(r["throughput_per_min"] for r in runs)
+    mean["lowest_vs_mean"] = round(low / mean["throughput_per_min"], 4) if mean["throughput_per_min"] else None
+    mean["longest_wait_s"] = max(r["longest_wait_s"] for r in runs)
+    mean["violations"] = sum(r["violations"] for r in runs)
+    return mean
+
+
 def _run(args: argparse.Namespace, layout) -> int:
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     except ValueError:
         raise InputError(f"bench fleet: --sizes must be comma-separated integers, got {args.sizes!r}") from None
-    rows = []
-    print(f"{layout.name}: {args.sim_seconds:g} simulated s per run, seed {args.seed}")
+    if args.seeds < 1:
+        raise InputError(f"bench fleet: --seeds must be ≥ 1, got {args.seeds}")
+    brain = BrainConfig(blocks=args.blocks)
+    rows, means = [], []
+    seeds = range(args.seed, args.seed + args.seeds)
+    print(f"{layout.name}: {args.sim_seconds:g} simulated s per run, seeds {seeds.start}…{seeds.stop - 1}"
+          f"{', block reservation' if args.blocks else ''}")
     for count in sizes:
-        row = bench_row(layout, count, args.sim_seconds, args.seed)
-        rows.append(row)
-        if not row["seated"]:
-            print(f"{count:3d} couriers: not seatable on this layout ({row['reason'].split(': ', 1)[-1]})")
-            continue
-        print(f"{count:3d} couriers: {row['throughput_per_min']:8.2f} missions/min vs bound "
-              f"{row['no_contention_per_min']:8.2f} (efficiency {row['efficiency']}), deadlocks "
-              f"{row['deadlocks_detected']}, longest wait {row['longest_wait_s']} s, violations {row['violations']}, "
-              f"wall {row['wall_seconds']} s, cache hit rate {row['cache_hit_rate']}")
-    result: dict = {"layout": str(layout.path), "virtual_time": rows}
-    result["realtime"] = realtime_bench(Path(layout.path))
+        runs = []
+        for seed in seeds:
+            row = bench_row(layout, count, args.sim_seconds, seed, brain)
+            rows.append(row)
+            if not row["seated"]:
+                print(f"{count:3d} couriers: not seatable on this layout ({row['reason'].split(': ', 1)[-1]})")
+                break
+            runs.append(row)
+            print(f"{count:3d} couriers, seed {seed}: {row['throughput_per_min']:8.2f} missions/min vs bound "
+                  f"{row['no_contention_per_min']:8.2f} (efficiency {row['efficiency']}), deadlocks "
+                  f"{row['deadlocks_detected']} ({row['deadlocks_resolved']} resolved), waits p50/p99 "
+                  f"{row['wait_p50_s']}/{row['wait_p99_s']} s, longest {row['longest_wait_s']} s, violations "
+                  f"{row['violations']}, wall {row['wall_seconds']} s, cache hit rate {row['cache_hit_rate']}")
+        if len(runs) > 1:
+            mean = mean_row(runs)
+            means.append(mean)
+            print(f"{count:3d} couriers, mean of {len(runs)}: {mean['throughput_per_min']:8.2f} vs "
+                  f"{mean['no_contention_per_min']:8.2f} (efficiency {mean['efficiency']}, lowest seed "
+                  f"{mean['lowest_vs_mean']} × the mean)")
+    result: dict = {"layout": str(layout.path), "blocks": args.blocks, "virtual_time": rows}
+    if means:
+        result["means"] = means
+    if not args.no_realtime:
+        result["realtime"] = realtime_bench(Path(layout.path))
+    checks = [Target(f"{r['couriers']} couriers, seed {r['seed']}: no collision, area violation or overlap",
+                     f"{r['violations']} violations", r["violations"] == 0) for r in rows if r["seated"]]
+    if "realtime" in result:
+        rt = result["realtime"]
+        checks.append(Target(f"largest real-time fleet ≥ {REALTIME_GOAL} couriers (< {100 * rt['threshold']:g} % "
+                             "overruns)", f"{rt['max_agents']} agents", rt["max_agents"] >= REALTIME_GOAL))
+    report(checks)
+    result["targets"] = targets_json(checks)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    return 0
+    return exit_status(checks, args.check)

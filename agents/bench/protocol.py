@@ -30,14 +30,15 @@ from typing import Any
 
 from minifab.agents.errors import InputError
 from minifab.agents.runtime.protocol_bench import bench_one
+from minifab.agents.targets import Target, add_check_option, exit_status, report, targets_json
 
-__all__ = ["print_table", "register", "run"]
+__all__ = ["TARGET_P50_MS", "TARGET_P99_MS", "print_table", "register", "row_targets", "run", "targets"]
 
 
 def print_table(rows: Sequence[dict[str, Any]]) -> None:
     """The rows as a table, then the growth of the costs with N per configuration."""
     header = (
-        f"{'agents':>6} {'voters':>6} {'durab.':>7} {'lazy':>4} {'unc p50':>8} {'unc p99':>8} "
+        f"{'agents':>6} {'voters':>6} {'durab.':>7} {'lazy':>4} {'tls':>3} {'unc p50':>8} {'unc p99':>8} "
         f"{'con p50':>8} {'con p99':>8} "
         f"{'msg/acq':>8} {'bound':>6} {'msg/cycle':>9} {'grants/s':>9} {'con g/s':>8} {'con msg/g':>9}"
     )
@@ -45,6 +46,7 @@ def print_table(rows: Sequence[dict[str, Any]]) -> None:
     for r in rows:
         print(
             f"{r['agents']:>6} {r['voters']:>6} {r['durability']:>7} {'yes' if r.get('lazy_held') else 'no':>4} "
+            f"{'yes' if r.get('tls') else 'no':>3} "
             f"{r['uncontended_ms']['p50']:>8.2f} "
             f"{r['uncontended_ms']['p99']:>8.2f} {r['contended_ms']['p50']:>8.2f} {r['contended_ms']['p99']:>8.2f} "
             f"{r['messages_per_acquire']:>8.1f} {r['message_bound']:>6} {r['messages_per_cycle']:>9.1f} "
@@ -76,6 +78,7 @@ def _growth_groups(rows: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[
     for r in rows:
         kind = "all voters" if r["voters"] == r["agents"] else f"committee of {r['voters']}"
         kind += ", lazy held" if r.get("lazy_held") else ""
+        kind += ", mutual TLS" if r.get("tls") else ""
         groups.setdefault((kind, r["durability"]), []).append(r)
     return [(f"{kind}, durability {dur}", sorted(g, key=lambda r: r["agents"])) for (kind, dur), g in groups.items()]
 
@@ -138,7 +141,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--thrifty", action="store_true", help="NodeConfig.thrifty: a new request goes to a quorum of voters first"
     )
+    parser.add_argument("--tls", action="store_true", help="run every configuration also with mutual TLS and the "
+                        "factory's access control (a fresh factory CA), beside the plain run")
     parser.add_argument("--json", type=Path, help="write the rows as JSON to this file")
+    add_check_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -161,12 +167,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--durability {args.durability!r}: expected a comma-separated list of full, process")
     rows = []
     lazies = {"off": [False], "on": [True], "both": [False, True]}[args.lazy_held]
-    for durability, lazy in itertools.product(durabilities, lazies):
+    for durability, lazy, tls in itertools.product(durabilities, lazies, [False, True] if args.tls else [False]):
         for size in sizes:
             for voters in [None] + ([args.voters] if 0 < args.voters < size else []):
                 label = "all voters" if voters is None else f"committee of {voters}"
                 label += ", lazy held" if lazy else ""
                 label += ", thrifty" if args.thrifty else ""
+                label += ", mutual TLS" if tls else ""
                 print(f"bench protocol: {size} agents, {label}, durability {durability} ...", flush=True)
                 rows.append(
                     bench_one(
@@ -183,12 +190,54 @@ def run(args: argparse.Namespace) -> int:
                         lazy_held=lazy,
                         thrifty=args.thrifty,
                         progress=lambda line: print(line, flush=True),
+                        tls=tls,
                     )
                 )
     print_table(rows)
+    checks = targets(rows)
+    report(checks)
     if any(r["contended_overlaps"] for r in rows):
         print("SAFETY VIOLATION: overlapping holds of the shared area", file=sys.stderr)
     if args.json is not None:
-        args.json.write_text(json.dumps(_no_nan(rows), indent=2) + "\n")
+        rows_out = [{**r, "targets": targets_json(row_targets(r))} for r in rows]
+        args.json.write_text(json.dumps(_no_nan(rows_out), indent=2) + "\n")
         print(f"wrote {args.json}")
-    return 1 if any(r["contended_overlaps"] for r in rows) else 0
+    return 1 if any(r["contended_overlaps"] for r in rows) else exit_status(checks, args.check)
+
+
+#: The uncontended latency goal (issue 5, docs/performance.md): p50 ≤ 2 ms and p99 ≤ 10 ms.
+TARGET_P50_MS, TARGET_P99_MS = 2.0, 10.0
+
+
+def targets(rows: Sequence[dict[str, Any]]) -> list[Target]:
+    """Every row's targets (`row_targets`)."""
+    return [t for r in rows for t in row_targets(r)]
+
+
+def row_targets(r: dict[str, Any]) -> list[Target]:
+    """One row's targets: the uncontended latency goal, messages per acquisition within the protocol's bound (flat
+    in N: 2(N − 1) with every agent a voter, 2K with a committee of K), every contended acquisition granted and no
+    overlap."""
+    voters = "all voters" if r["committee"] is None else f"{r['voters']} voters"
+    what = (f"{r['agents']} agents, {voters}, {r['durability']}{', lazy held' if r['lazy_held'] else ''}"
+            f"{', thrifty' if r['thrifty'] else ''}")
+    p50, p99 = r["uncontended_ms"]["p50"], r["uncontended_ms"]["p99"]
+    per = r["messages_per_acquire"]
+    return [
+        Target(f"{what}: uncontended p50 ≤ {TARGET_P50_MS:g} ms", _ms(p50), _at_most(p50, TARGET_P50_MS)),
+        Target(f"{what}: uncontended p99 ≤ {TARGET_P99_MS:g} ms", _ms(p99), _at_most(p99, TARGET_P99_MS)),
+        Target(f"{what}: messages per acquisition ≤ {r['message_bound']}", f"{per:.1f}",
+               _at_most(per, r["message_bound"] + 1e-9)),
+        Target(f"{what}: contended acquisitions all granted, no overlap",
+               f"{r['contended_ms']['n']} granted, {r['contended_overlaps']} overlaps"
+               + (f", {r['contended_error']}" if r["contended_error"] else ""),
+               not r["contended_overlaps"] and not r["contended_error"]),
+    ]
+
+
+def _at_most(value: float | None, bound: float) -> bool:
+    return value is not None and value == value and value <= bound  # NaN: not measured, not met
+
+
+def _ms(value: float | None) -> str:
+    return "not measured" if value is None or value != value else f"{value:.2f} ms"

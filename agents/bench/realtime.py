@@ -11,7 +11,11 @@ from pathlib import Path
 from minifab.agents.errors import InputError
 from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.agents.runtime.realtime_capacity import SIZES, THRESHOLD, realtime_bench
+from minifab.agents.targets import Target, add_check_option, exit_status, report, targets_json
 from minifab.layouts.loader import resolve_layout
+
+#: Issue 14's goal: at least this many couriers in real time on the project's 2-core machine.
+GOAL = 32
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,7 +26,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threshold", type=float, default=THRESHOLD, help="overrun fraction bound (default 0.01)")
     parser.add_argument("--realtime", type=int, default=DEFAULT_REALTIME, metavar="PRIO",
                         help="SCHED_FIFO priority of the control threads (0: normal scheduling)")
+    parser.add_argument("--goal", type=int, default=GOAL, metavar="N",
+                        help="target: the largest real-time fleet has at least N couriers (default %(default)d, "
+                             "issue 14)")
     parser.add_argument("--json", metavar="OUT.json")
+    add_check_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -37,6 +45,15 @@ def run(args: argparse.Namespace) -> int:
                             threshold=args.threshold, realtime=args.realtime)
     print(f"largest real-time fleet: {result['max_agents']} agents (< {100 * args.threshold:g} % overruns at 1 kHz, "
           f"{result['cpus']} CPUs)")
+    targets = [Target(f"{row['agents']} agents under {100 * args.threshold:g} % overruns",
+                      f"{100 * (row['overrun_fraction'] or 0):.3f} % ({row['overruns']} of {row['periods']} periods, "
+                      f"{row['reported_by']} of {row['agents']} reporting)", row["passes"]) for row in result["rows"]]
+    measured = f"{result['max_agents']} agents" + ("" if max(sizes) >= args.goal else
+                                                   f" (sizes measured only up to {max(sizes)})")
+    targets.append(Target(f"largest real-time fleet ≥ {args.goal} couriers", measured,
+                          result["max_agents"] >= args.goal))
+    report(targets)
+    result["targets"] = targets_json(targets)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    return 0
+    return exit_status(targets, args.check)

@@ -11,6 +11,7 @@ import time
 
 from minifab.agents.planning.route_sim import DEFAULT_CONTROL_PERIOD, simulate_route
 from minifab.agents.planning.routing import shortest_route
+from minifab.agents.targets import Target, add_check_option, exit_status, report
 from minifab.layouts.loader import bundled_layout, load_layout, resolve_layout
 
 
@@ -20,6 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--from", dest="source", default="load", metavar="STATION")
     parser.add_argument("--to", dest="target", default="unload", metavar="STATION")
     parser.add_argument("--control-period", type=float, default=DEFAULT_CONTROL_PERIOD, metavar="S")
+    add_check_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -39,9 +41,16 @@ def run(args: argparse.Namespace) -> int:
         entered = ", ".join(f"{route.areas[leg]} @ {t:.4f} s" for t, leg in chain_run.handovers)
         arrival = f"{chain_run.arrived_at:.4f} s" if chain_run.arrived_at is not None else "did not arrive"
         print(f"  {label:30s} arrived at {arrival} (areas entered: {entered}; wall {wall:.2f} s)")
+    arrived = [Target(f"{label} arrives at {route.target.id}", "arrived" if results[stop] is not None else
+                      "did not arrive", results[stop] is not None)
+               for label, stop in (("chained at speed", False), ("stopping at each transition goal", True))]
     if results[False] is None or results[True] is None:
         print("  a run did not arrive: no comparison")
+        report(arrived)
         return 1
     gain = results[True] - results[False]
     print(f"  chaining at speed is {gain:.4f} s faster ({100 * gain / results[True]:.1f} % of the stopping run)")
-    return 0
+    checks = [*arrived, Target("chaining at speed arrives before stopping at each transition goal",
+                               f"{results[False]:.4f} s vs {results[True]:.4f} s", gain > 0)]
+    report(checks)
+    return exit_status(checks, args.check)

@@ -6,9 +6,18 @@ import argparse
 import math
 
 from minifab.agents.errors import InputError
+from minifab.agents.options import (
+    add_cache_options,
+    add_tls_options,
+    add_zenoh_options,
+    cache_settings,
+    zenoh_options,
+)
 from minifab.agents.runtime.agent import AgentSettings, default_paths, roster_of, run_agent
 from minifab.agents.runtime.defaults import DEFAULT_PLANT, PLANTS
+from minifab.agents.runtime.peer_watch import DEFAULT_NO_PEER_WARNING
 from minifab.layouts.loader import resolve_layout
+from minifab.layouts.validation import read_toml_file
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
 
@@ -31,6 +40,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--multicast", action="store_true", help="turn multicast scouting on (a LAN without a list)")
     parser.add_argument("--no-gossip", action="store_true",
                         help="turn Zenoh's gossip scouting off: connect only to the --connect endpoints (test relays)")
+    add_zenoh_options(parser)
+    parser.add_argument("--no-peer-warning", type=float, default=DEFAULT_NO_PEER_WARNING, metavar="S",
+                        help="after S seconds without any other roster member, say so on stderr and as a 'no_peer' "
+                             "line naming the endpoints tried (default %(default)g; 0: never)")
+    add_tls_options(parser, role="courier", name_from="courier")
     parser.add_argument("--db", metavar="PATH", help="SQLite file of the protocol state (default "
                         "minifab-state/<factory>/<id>.db); the courier's physical state is kept beside it")
     parser.add_argument("--record", metavar="FILE.jsonl", help="this agent's recording (default beside --db)")
@@ -57,6 +71,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="accept test-only faults as 'fault ...' lines on stdin (drive out of the held areas, "
                              "slow control loop; docs/testing.md); only the process that started the agent can send "
                              "them")
+    add_cache_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -67,10 +82,13 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
     layout = resolve_layout(args.layout)
     if not layout.exists():
         raise InputError(f"--layout {layout}: no such file")
+    read_toml_file(layout, "layout")  # any bytes: a LayoutError naming the file and the rule, never a traceback
     if not (math.isfinite(args.control_period) and 1e-4 <= args.control_period <= 0.1):
         raise InputError(f"--control-period {args.control_period!r}: must be between 0.0001 and 0.1 s")
     if not 0 <= args.realtime <= 99:
         raise InputError(f"--realtime {args.realtime}: must be a SCHED_FIFO priority 1-99 (0: off)")
+    if not (math.isfinite(args.no_peer_warning) and args.no_peer_warning >= 0):
+        raise InputError(f"--no-peer-warning {args.no_peer_warning!r}: must be a number of seconds >= 0 (0: never)")
     listen = parse_endpoints(args.listen, "--listen")
     connect = parse_endpoints(args.connect, "--connect")
     db, record = default_paths(factory, courier, args.db, args.record)
@@ -81,10 +99,11 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
         layout=layout, courier=courier, roster=roster_of(args.roster, courier), start=args.start, db=db,
         record=record, factory=factory,
         session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast,
-                                gossip_scouting=not args.no_gossip),
+                                gossip_scouting=not args.no_gossip, **zenoh_options(args)),
         t0=args.t0, missions=missions, seed=args.seed, dt=args.control_period, stop_on_eof=args.stop_on_eof,
         stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go, plant=args.plant,
-        plant_seed=args.plant_seed, test_faults=args.test_faults,
+        plant_seed=args.plant_seed, test_faults=args.test_faults, no_peer_warning=args.no_peer_warning,
+        cache=cache_settings(args),
     )
 
 

@@ -16,7 +16,17 @@ import sys
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.agents.options import add_plant_options, add_view_options, start_view
+from minifab.agents.options import (
+    add_cache_options,
+    add_fleet_tls_options,
+    add_plant_options,
+    add_view_options,
+    add_zenoh_options,
+    cache_settings,
+    fleet_tls,
+    start_view,
+    zenoh_options,
+)
 from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.layouts.loader import bundled_layout
 
@@ -32,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="SCHED_FIFO priority of the control threads (0: normal scheduling)")
     parser.add_argument("--paper", action="store_true", help="also write the paper's Figure 3 runs into paper/")
     add_plant_options(parser)
+    add_cache_options(parser)
+    add_zenoh_options(parser)
+    add_fleet_tls_options(parser)
     add_view_options(parser)
     parser.set_defaults(func=run)
 
@@ -58,18 +71,22 @@ def paper_page(out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from minifab.agents.monitor.report import print_summary
-    from minifab.agents.runtime.launcher import FleetSpec, run_fleet
+    from minifab.agents.runtime.launcher import FleetSpec, realtime_line, run_fleet, startup_line
 
     if not args.duration > 0 or args.couriers < 1:
         raise InputError("demo: --duration must be positive and --couriers at least 1")
     from minifab.agents.monitor.auditor import load_audit_layout
     from minifab.agents.viz.replay import sample, write_animation, write_path_plot
 
+    zenoh = zenoh_options(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     layout_path = bundled_layout("minifactory")
     spec = FleetSpec(layout=layout_path, couriers=args.couriers, factory="demo", workdir=out / "agents",
-                     seed=args.seed, realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed)
+                     tls=fleet_tls(args),
+                     seed=args.seed, realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed,
+                     cache=cache_settings(args), zenoh_config=zenoh["config_file"],  # type: ignore[arg-type]
+                     mode=zenoh["mode"] if args.mode or zenoh["config_file"] else None)  # type: ignore[arg-type]
     if spec.workdir.is_dir():
         shutil.rmtree(spec.workdir)  # a fresh run: the agents must not recover an earlier demo's state
     record = out / "recording.jsonl"
@@ -84,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
             view.stop()
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     print_summary(summary)
+    print(startup_line(summary["startup"]))
+    print(realtime_line(summary))
     layout = load_audit_layout(layout_path)
     fps = 10.0
     replay = sample([str(record)], layout, fps=fps, speed=2.0, max_frames=200)

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import argparse
 
+from minifab.agents.options import add_cache_options, cache_settings
+from minifab.layouts.cache import load_layout_cached
 from minifab.layouts.loader import load_layout, resolve_layout
+from minifab.layouts.validation import read_toml_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -13,6 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     inner = parser.add_subparsers(dest="layout_command", metavar="ACTION", required=True)
     check = inner.add_parser("check", help="validate a layout; exit 2 listing every problem")
     check.add_argument("file", help="layout TOML file")
+    add_cache_options(check)
+    check.add_argument("--json", metavar="OUT.json", help="write the liveness analysis (layouts/analysis.py) as JSON")
     check.set_defaults(func=run_check)
     show = inner.add_parser("show", help="draw platen, areas, overlaps, stations and transitions")
     show.add_argument("file", help="layout TOML file")
@@ -31,13 +36,50 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    layout = load_layout(resolve_layout(args.file))
+    """Validate (every goal certified for ẍ = u), then certify for the agents' default plant; both go into the
+    certification cache, so agents started afterwards load them (`minifab.layouts.cache`)."""
+    from minifab.layouts.cache import plant_layout_cached
+    from minifab.layouts.plant import PlantCertificationError
+
+    path = resolve_layout(args.file)
+    read_toml_file(path, "layout")  # any bytes: a LayoutError naming the file and the rule, before the cache reads it
+    cache = cache_settings(args).open()
+    loaded = load_layout_cached(path, cache=cache)
+    layout = loaded.value
     oneway = f", {len(layout.oneways)} one-way" if layout.oneways else ""
     print(
         f"{args.file}: layout {layout.name!r} is valid: {len(layout.tiles)} tiles, {len(layout.areas)} areas, "
         f"{len(layout.stations)} stations, {len(layout.transitions)} transitions{oneway}"
     )
+    try:
+        plant = plant_layout_cached(path, cache=cache)
+        print(f"certified for the planar plant at 1 ms: {plant.value.summary()['certificates']} certificates "
+              f"(certification cache: {loaded.state} / {plant.state}"
+              f"{f', {cache.directory}' if cache is not None else ''})")
+    except PlantCertificationError as error:  # valid for ẍ = u; agents need --plant ideal
+        print(f"not certifiable for the planar plant (agents need --plant ideal): {error}")
+    _print_analysis(args, layout)
     return 0
+
+
+def _print_analysis(args: argparse.Namespace, layout) -> None:
+    """The liveness analysis (`minifab.layouts.analysis`, docs/fleet-sim.md "Layout analysis"), and ``--json``."""
+    import json
+    from pathlib import Path
+
+    from minifab.layouts.analysis import analyse
+
+    found = analyse(layout)
+    bound = "" if found.seats_exact else " (at least; search budget reached)"
+    print(f"seats {found.seats} couriers{bound}; waiting places ({len(found.waiting_places)}, "
+          f"{found.waiting_seats} at once): {', '.join(found.waiting_places) or 'none'}")
+    for corridor in found.corridors:
+        way = "two-way" if corridor.two_way else "one-way"
+        print(f"corridor without passing ({corridor.kind}, {way}): {'-'.join(corridor.areas)}")
+    for warning in found.warnings:
+        print(f"warning: {args.file}: {warning}")
+    if getattr(args, "json", None):
+        Path(args.json).write_text(json.dumps(found.as_dict(), indent=2) + "\n", encoding="utf-8")
 
 
 def run_show(args: argparse.Namespace) -> int:

@@ -10,13 +10,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import signal
 
 from minifab.agents.errors import InputError
 from minifab.agents.monitor.auditor import AuditGeometry, Auditor, load_audit_layout
 from minifab.agents.monitor.live import DEFAULT_REORDER_WINDOW, LiveMonitor, monitor_settings
 from minifab.agents.monitor.report import print_summary, write_summary
-from minifab.agents.options import add_check_options, settings_from
+from minifab.agents.options import add_check_options, add_tls_options, add_zenoh_options, settings_from, zenoh_options
 from minifab.layouts.loader import resolve_layout
 from minifab.protocol.keys import check_name
 from minifab.protocol.zenoh_config import parse_endpoints
@@ -31,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="endpoint to connect to (repeatable); with any endpoint, multicast scouting is off")
     parser.add_argument("--json", metavar="OUT.json", help="write the summary JSON here on exit")
+    add_zenoh_options(parser)
+    add_tls_options(parser)
     add_check_options(parser)
     parser.add_argument("--progress", type=float, default=1.0, metavar="S",
                         help="seconds between progress lines (default %(default)g)")
@@ -44,6 +47,9 @@ async def monitor(args: argparse.Namespace) -> dict:
     layout = load_audit_layout(resolve_layout(args.layout))
     auditor = Auditor(AuditGeometry.from_layout(layout), settings_from(args))
     settings = monitor_settings(parse_endpoints(args.listen, "--listen"), parse_endpoints(args.connect, "--connect"))
+    zenoh = zenoh_options(args)
+    settings = dataclasses.replace(settings, **zenoh, multicast_scouting=settings.multicast_scouting
+                                   and zenoh["config_file"] is None)
     live = LiveMonitor(args.factory, auditor, settings, reorder_window=args.reorder_window,
                        progress=lambda line: print(line, flush=True), progress_period=args.progress)
     stop = asyncio.Event()

@@ -26,6 +26,7 @@ import os
 import sys
 from pathlib import Path
 
+from minifab.agents.options import add_tls_options, add_zenoh_options
 from minifab.agents.runtime.protocol_agent import serve
 
 
@@ -42,6 +43,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--multicast", action="store_true", help="turn multicast scouting on (LAN)")
+    add_zenoh_options(parser)
+    add_tls_options(parser, role="courier", name_from="node_id")
     parser.add_argument("--db", type=Path, required=True, help="SQLite file of this node's durable state")
     parser.add_argument(
         "--voters",

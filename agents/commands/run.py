@@ -26,6 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, metavar="K", help="seed of missions and start places")
     parser.add_argument("--record", metavar="FILE.jsonl", help="merged recording (default: in the run folder)")
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the summary JSON here")
+    parser.add_argument("--print-commands", action="store_true",
+                        help="with --hosts: print each host's command lines (run them there) instead of running")
     add_fleet_options(parser)
     add_view_options(parser)
     parser.set_defaults(func=run)
@@ -33,12 +35,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from minifab.agents.monitor.report import print_summary
-    from minifab.agents.runtime.launcher import run_fleet
+    from minifab.agents.runtime.launcher import realtime_line, run_fleet, startup_line
     from minifab.agents.runtime.scratch import remove_scratch
 
     if not args.duration > 0:
         raise InputError(f"--duration {args.duration!r}: must be a positive number of seconds")
+    if args.print_commands and not args.hosts:
+        raise InputError("--print-commands: only with --hosts FILE here (`minifab up --print-commands` prints the "
+                         "lines of a run on this machine)")
     spec = spec_from(args, seed=args.seed)
+    if spec.hosts is not None:  # several hosts: print each host's lines, run nothing here
+        from minifab.agents.runtime.launcher import print_host_commands
+
+        return print_host_commands(spec)
     stop = threading.Event()
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     spec, view = start_view(args, spec, Path(args.workdir) if args.workdir else None)
@@ -52,9 +61,9 @@ def run(args: argparse.Namespace) -> int:
         if view is not None:
             view.stop()
     print_summary(summary)
-    loop = summary["control_loop"]["total"]
-    print(f"control loops: {loop['overruns']} overruns in {loop['periods']} periods "
-          f"({100 * (loop['overrun_fraction'] or 0):.3f} %); recording {summary['recording']}")
+    print(startup_line(summary["startup"]))
+    print(realtime_line(summary))
+    print(f"recording {summary['recording']}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

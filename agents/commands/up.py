@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from minifab.agents.monitor.report import print_summary
-    from minifab.agents.runtime.launcher import Fleet, ordered_summary
+    from minifab.agents.runtime.launcher import Fleet, ordered_summary, realtime_line, startup_line
     from minifab.agents.runtime.scratch import remove_scratch
 
     spec = spec_from(args, seed=None if args.no_missions else args.seed)
@@ -45,9 +45,13 @@ def run(args: argparse.Namespace) -> int:
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     # the monitor's progress lines only: its own summary at exit would repeat the run's (printed once, below)
     fleet_lines = lambda name, line: say(line) if name == "monitor" and line.startswith("monitor ") else None  # noqa: E731
+    if spec.hosts is not None:  # several hosts: print each host's lines, launch nothing here
+        from minifab.agents.runtime.launcher import print_host_commands
+
+        return print_host_commands(spec)
     spec, view = start_view(args, spec, Path(args.workdir) if args.workdir else None)
     try:
-        fleet = Fleet(spec, on_line=fleet_lines)
+        fleet = Fleet(spec, on_line=fleet_lines, progress=say)
 
         def on_signal(*_: object) -> None:
             stop.set()
@@ -65,9 +69,8 @@ def run(args: argparse.Namespace) -> int:
                     say(f"live view: {view.url}")
                 began = time.monotonic()
                 try:
-                    fleet.go()
+                    fleet.go()  # says "all N agents running after X s"
                     began = time.monotonic()
-                    say("all couriers placed and running")
                 except InterruptedError:
                     pass
                 stop.wait()
@@ -81,8 +84,10 @@ def run(args: argparse.Namespace) -> int:
             view.stop()
     merged = Path(args.record) if args.record else fleet.workdir / "run.jsonl"
     fleet.merge(merged)
-    summary = ordered_summary({**fleet.audit(merged, ran), "recording": str(merged)})
+    summary = ordered_summary({**fleet.audit(merged, ran), "recording": str(merged), "startup": dict(fleet.startup)})
     print_summary(summary)
+    print(startup_line(summary["startup"]))
+    print(realtime_line(summary))
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     if not args.workdir and not args.keep:

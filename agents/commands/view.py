@@ -15,6 +15,7 @@ import argparse
 import logging
 
 from minifab.agents.errors import InputError
+from minifab.agents.options import add_tls_options, add_zenoh_options, zenoh_options
 from minifab.protocol.keys import KeyNameError, check_name
 from minifab.protocol.zenoh_config import parse_endpoints
 
@@ -30,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="live: an agent's endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; none: multicast)")
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="live: listen here too")
+    add_zenoh_options(parser)
+    add_tls_options(parser)
     parser.add_argument("--host", default="127.0.0.1", help="address the page listens on (default %(default)s)")
     parser.add_argument("--port", type=int, default=8765, help="port of the page (default %(default)d; 0: any)")
     parser.add_argument("--fps", type=float, default=20.0, help="frames per second sent (default %(default)g)")
@@ -47,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise InputError(f"--port {args.port}: must be 0-65535")
     if args.files:
-        if args.factory or args.connect or args.listen:
+        if args.factory or args.connect or args.listen or args.zenoh_config:
             raise InputError("give recordings (replay) or --factory/--connect (live), not both")
         from minifab.agents.view.sources import ReplayFeed
         from minifab.layouts.loader import resolve_layout
@@ -65,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         from minifab.layouts.loader import resolve_layout
 
         feed = LiveFeed(args.factory, resolve_layout(args.layout), listen=parse_endpoints(args.listen, "--listen"),
-                        connect=parse_endpoints(args.connect, "--connect"))
+                        connect=parse_endpoints(args.connect, "--connect"), zenoh=zenoh_options(args))
     try:
         serve(feed, host=args.host, port=args.port, fps=args.fps, duration=args.duration,
               on_ready=lambda url: print(f"{URL_PREFIX}{url} (Ctrl-C stops)", flush=True))

@@ -27,7 +27,8 @@ import zenoh
 from minifab.agents.monitor.auditor import Auditor
 from minifab.agents.recording import Header, RecordingError, ReorderBuffer, record_from_dict
 from minifab.protocol.keys import FactoryKeys
-from minifab.protocol.zenoh_config import SessionSettings, build_config
+from minifab.protocol.transport import open_session
+from minifab.protocol.zenoh_config import SessionSettings
 
 log = logging.getLogger("minifab.agents.monitor.live")
 
@@ -193,7 +194,7 @@ class LiveMonitor:
     def open(self) -> None:
         """Open the session and subscribe (from the loop thread)."""
         self._loop = asyncio.get_running_loop()
-        self._session = zenoh.open(build_config(self.settings))
+        self._session = open_session(self.settings)  # a Zenoh failure (a client's router unreachable): one line
         self._subscriber = self._session.declare_subscriber(telemetry_selector(self.factory), self._on_sample)
 
     def close(self) -> None:
@@ -224,6 +225,7 @@ class LiveMonitor:
             self.progress(f"monitor {self.factory}: subscribed to {telemetry_selector(self.factory)}")
         try:
             deadline = None if duration is None else self._loop.time() + duration
+            last_line = ""
             while not stop.is_set():
                 timeout = self.progress_period
                 if deadline is not None:
@@ -232,8 +234,10 @@ class LiveMonitor:
                         break
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), timeout)
-                if self.progress is not None and not stop.is_set():
-                    self.progress(self.progress_line())
+                line = self.progress_line()
+                if self.progress is not None and not stop.is_set() and line != last_line:
+                    self.progress(line)  # only news: no repeated line while nothing arrives (start-up)
+                    last_line = line
         finally:
             self.close()
         return self.summary()

@@ -68,22 +68,31 @@ from minifab.agents.planning.missions import RandomMissions, ScriptedMissions
 from minifab.agents.runtime.control_loop import ControlLoop, IdealPlant, PlanarPlant
 from minifab.agents.runtime.defaults import DEFAULT_PLANT, PLANTS
 from minifab.agents.runtime.faults import Faults
-from minifab.agents.runtime.pose_store import PhysicalState, load_state, save_state, state_path
+from minifab.agents.runtime.peer_watch import DEFAULT_NO_PEER_WARNING, PeerWatch, tried_text
+from minifab.agents.runtime.pose_store import (
+    PhysicalState,
+    holdings_disagreement,
+    load_state,
+    save_state,
+    state_path,
+)
+from minifab.layouts.cache import CacheSettings, CacheState, load_layout_cached, plant_layout_cached
 from minifab.layouts.conflicts import conflict_relation
-from minifab.layouts.loader import load_layout
 from minifab.layouts.model import Layout
-from minifab.layouts.plant import PlantLayout, certify_layout_for_plant
+from minifab.layouts.plant import PlantLayout
 from minifab.protocol.keys import FactoryKeys, check_name
 from minifab.protocol.node import ReservationNode
+from minifab.protocol.operator_auth import authority_of
 from minifab.protocol.outputs import Deadlock, Granted, Refused, Released
-from minifab.protocol.runner import NodeRunner, PeerChange, to_jsonable
-from minifab.protocol.store import SqliteStore
-from minifab.protocol.transport import ZenohTransport
+from minifab.protocol.runner import IdentityConflict, NodeRunner, PeerChange, StoreFailed, to_jsonable
+from minifab.protocol.store import SqliteStore, StoreFailure
+from minifab.protocol.transport import DuplicateIdentity, ZenohTransport
 from minifab.protocol.zenoh_config import SessionSettings
 
 __all__ = ["PERSIST_PERIOD", "REALTIME_NICE", "SWITCH_INTERVAL", "Agent", "AgentSettings",
            "CountingMissions", "agent_command", "default_paths", "emit", "first_error", "mission_source",
-           "parse_start", "roster_of", "run_agent", "wall_epoch"]
+           "parse_start", "process_age", "roster_of", "run_agent", "wall_epoch"]
+
 
 log = logging.getLogger("minifab.agents.runtime.agent")
 
@@ -118,6 +127,9 @@ class AgentSettings:
     plant: str = DEFAULT_PLANT  # "planar" or "ideal" (`PLANTS`)
     plant_seed: int = 0  # the planar plant's noise stream (with the courier id and the incarnation)
     test_faults: bool = False  # accept test-only ``fault ...`` lines on stdin (`runtime.faults`)
+    cache: CacheSettings = field(default_factory=CacheSettings)  # the layout certification cache (`layouts.cache`)
+    no_peer_warning: float = DEFAULT_NO_PEER_WARNING  # s alone before a `no_peer` line (`peer_watch`; 0: never)
+
 
 
 def emit(event: str, t: float, **fields: Any) -> None:
@@ -193,11 +205,14 @@ class Agent:
         self.counters = {"missions_started": 0, "missions_done": 0}
         self.telemetry_errors = 0
         self.plant_layout: PlantLayout | None = None  # the layout certified for the planar plant (--plant planar)
+        self.cache_state = CacheState.OFF  # what the certification cache did for this process's layout
         self._tasks: set[asyncio.Task] = set()  # the running tasks of `_group` (cancelled on a clean stop)
         self._group: asyncio.TaskGroup | None = None  # open while the agent runs (`run`)
         self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`_refresh_occupancy`)
         self._occupancy_view: object = None
         self.faults = Faults() if settings.test_faults else None  # test-only faults, from stdin only
+
+        self.peer_watch: PeerWatch | None = None  # the no-peer warning (`_watch_peers`)
 
     # --- records ------------------------------------------------------------------------------------------
     def record(self, record: rec.Record) -> None:
@@ -217,11 +232,39 @@ class Agent:
             self.inbox.put((event, None))
         elif isinstance(event, Deadlock):
             self.inbox.put((event, occupancy_from_snapshot(self.node.snapshot(), self.id)))
+        elif isinstance(event, IdentityConflict) and event.newer:  # the older process keeps the id
+            self._spawn(self._identity_stop(event.claim))
+        elif isinstance(event, StoreFailed):  # the node answers nothing more: this courier stops where it is
+            self._spawn(self._store_stop(event.message))
         elif isinstance(event, PeerChange):
+            if self.peer_watch is not None:
+                self.peer_watch.changed()
             complete = set(self.runner.alive_peers) >= set(self.settings.roster) - {self.id}
             if complete and not self.mesh:
                 emit("mesh", self.clock.now(), courier=self.id, alive=sorted(self.runner.alive_peers))
             self.mesh = complete
+
+    async def _watch_peers(self) -> None:
+        """Say so (stderr and a ``no_peer`` line, naming what was tried) after ``no_peer_warning`` s without any
+        other roster member's token, instead of waiting silently; ``peer_seen`` once one appears."""
+        others = set(self.settings.roster) - {self.id}
+        if not others:
+            return
+        after = self.settings.no_peer_warning
+        tried, how = tried_text(self.settings.session)
+
+        def warn() -> None:
+            log.warning("courier %s: no peer seen for %g s (none of %s); tried %s. Check that the other agents or "
+                        "their routers run and are reachable from here (a single Zenoh router does not relay "
+                        "between peers: docs/deployment.md)", self.id, after, ",".join(sorted(others)), how)
+            emit("no_peer", self.clock.now(), courier=self.id, after_s=after, tried=tried, how=how,
+                 missing=sorted(others))
+
+        def recovered() -> None:
+            emit("peer_seen", self.clock.now(), courier=self.id, alive=sorted(self.runner.alive_peers))
+
+        self.peer_watch = PeerWatch(after, lambda: not (set(self.runner.alive_peers) & others), warn, recovered)
+        await self.peer_watch.run()
 
     def post(self, kind: str, payload: Any) -> None:
         """Called by the control thread: hand over to the loop, never block."""
@@ -311,10 +354,14 @@ class Agent:
         settings = self.settings
         if settings.plant not in PLANTS:
             raise InputError(f"--plant {settings.plant!r}: must be one of {', '.join(PLANTS)}")
+        cache = settings.cache.open()
         if settings.plant == "ideal":
-            return load_layout(settings.layout)
-        self.plant_layout = certify_layout_for_plant(load_layout(settings.layout, certify_goals=False),
-                                                     control_period=settings.dt)
+            loaded = load_layout_cached(settings.layout, cache=cache)
+            self.cache_state = loaded.state
+            return loaded.value
+        certified = plant_layout_cached(settings.layout, control_period=settings.dt, cache=cache)
+        self.cache_state = certified.state
+        self.plant_layout = certified.value
         return self.plant_layout.layout
 
     def _make_plant(self, pose, incarnation: int) -> IdealPlant | PlanarPlant:
@@ -358,10 +405,11 @@ class Agent:
         layout = self.load_layout()
         persisted = load_state(self.state_file)
         if persisted is None:  # bad input is refused before anything is opened or written
-            if settings.start is None:
+            if settings.start is None and not settings.db.exists():  # with a store, its holdings decide (`boot`)
                 raise InputError(f"courier {self.id}: first start needs --start STATION (no persisted state at "
                                  f"{self.state_file})")
-            parse_start(layout, settings.start)
+            if settings.start is not None:
+                parse_start(layout, settings.start)
         mission_source(layout, settings, persisted)
         conflicts = conflict_relation(layout)
         try:
@@ -369,7 +417,8 @@ class Agent:
         except OSError as error:
             raise InputError(f"--db {settings.db}: cannot create its folder: {error.strerror}") from None
         store = SqliteStore(settings.db)
-        self.node = ReservationNode(self.id, settings.roster, conflicts, store)
+        self.node = ReservationNode(self.id, settings.roster, conflicts, store,
+                                    force_authority=authority_of(settings.session.tls))
         transport = ZenohTransport(settings.factory, self.id, settings.roster, settings.session)
         self.runner = NodeRunner(self.node, transport, on_output=self.on_output, after_step=self._refresh_occupancy)
         header = rec.Header(layout=str(settings.layout), footprint=tuple(layout.courier.footprint),
@@ -381,12 +430,14 @@ class Agent:
                 FactoryKeys(settings.factory).telemetry(self.id),
                 congestion_control=zenoh.CongestionControl.DROP,  # telemetry never blocks; the file is authoritative
             )
-            emit("ready", self.clock.now(), courier=self.id, held=sorted(self.node.held), restart=persisted is not None)
+            emit("ready", self.clock.now(), courier=self.id, held=sorted(self.node.held), restart=persisted is not None,
+                 ready_s=round(process_age(), 3), cache=str(self.cache_state))
             async with asyncio.TaskGroup() as group:  # a failing task cancels the others and this body
                 self._group = group
                 if settings.stop_on_eof or settings.wait_go or settings.test_faults:
                     self._spawn(self._watch_stdin())
                 self._spawn(self.boot(layout, persisted))
+                self._spawn(self._watch_peers())
                 await self.stop_event.wait()
                 await self._stop_control()  # its last hand-offs may still start waiters in the group
                 self._group = None
@@ -400,8 +451,15 @@ class Agent:
         return 0
 
     async def boot(self, layout: Layout, persisted: PhysicalState | None) -> None:
-        """Hold the start area before moving (first start), wait for ``go`` if asked, then run the loop."""
+        """Hold the start area before moving (first start), wait for ``go`` if asked, then run the loop. A pose
+        that disagrees with the node's holdings (`pose_store.holdings_disagreement`): hold still instead."""
         settings = self.settings
+        recovering = frozenset().union(*self.node.recovering.values())
+        why = holdings_disagreement(self.state_file, persisted, self.node.held | recovering, settings.db)
+        if why is not None:
+            log.error("courier %s holds %s and does not move: %s", self.id, sorted(self.node.held), why)
+            emit("holding_still", self.clock.now(), courier=self.id, held=sorted(self.node.held), reason=why)
+            return  # the node keeps voting and holding; the control loop never starts, the pose file is kept
         if persisted is None:
             if settings.start is None:
                 raise InputError(f"courier {self.id}: first start needs --start STATION (no persisted state at "
@@ -433,6 +491,15 @@ class Agent:
             self._spawn(self.stats_printer())
 
     # --- occupancy view for the brain (published by the loop thread, read by the control thread) --------------
+    async def _identity_stop(self, claim: str) -> None:
+        """Another process held this courier's id before this one claimed it: stop (exit status 2)."""
+        raise DuplicateIdentity(f"courier {self.id}: another process with this id is reachable on the network "
+                                f"(claim {claim}, older than this process's): this process stops")
+
+    async def _store_stop(self, message: str) -> None:
+        """The store could not be written (disk full, I/O error): stop, holding what it holds (exit status 2)."""
+        raise StoreFailure(f"courier {self.id} stops where it is, holding {sorted(self.node.held)}: {message}")
+
     def _refresh_occupancy(self) -> None:
         """After every node step (`NodeRunner.after_step`): publish this voter's grants and queue if they changed
         (advice for the brain's liveness rules: planning around others, make-way, hold-back, its own cycle checks;
@@ -563,8 +630,10 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
                   missions: Sequence[str] | None = None, seed: int | None = None,
                   stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
                   wait_go: bool = False, plant: str | None = None, plant_seed: int = 0,
-                  test_faults: bool = False, gossip: bool = True) -> list[str]:
-    """The command line of one agent process (used by the launcher and the tests)."""
+                  test_faults: bool = False, gossip: bool = True, zenoh_args: Sequence[str] = (),
+                  cache: CacheSettings | None = None) -> list[str]:
+    """The command line of one agent process (used by the launcher and the tests); ``zenoh_args``: its
+    ``--zenoh-config``/``--mode`` (`options.zenoh_argv`)."""
     cmd = [sys.executable, "-m", "minifab.agents", "agent", "--layout", str(layout), "--id", courier,
            "--roster", ",".join(roster), "--factory", factory, "--db", str(db), "--record", str(record),
            "--t0", repr(t0)]
@@ -594,8 +663,28 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
         cmd.append("--test-faults")
     if not gossip:
         cmd.append("--no-gossip")
+    if cache is not None and not cache.enabled:
+        cmd.append("--no-cache")
+    elif cache is not None and cache.directory is not None:
+        cmd += ["--cache-dir", str(cache.directory)]
+
+    cmd += list(zenoh_args)
     return cmd
 
 
 def wall_epoch() -> float:
     return time.time()
+
+
+_IMPORTED = time.monotonic()
+
+
+def process_age() -> float:
+    """Seconds since this process started (Linux: from /proc; elsewhere: since this module was imported)."""
+    try:
+        with open("/proc/self/stat", "rb") as handle:
+            fields = handle.read().rsplit(b")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22: start time after boot, in clock ticks
+        return max(0.0, time.clock_gettime(time.CLOCK_BOOTTIME) - started)
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.monotonic() - _IMPORTED

@@ -10,6 +10,12 @@ after the deadline of tick k+1 or later, the ticks in between were missed: the p
 (a zero-order hold, as a real drive would), and each missed period counts as one **overrun**. The fraction
 overruns / periods is what `minifab bench realtime` reports.
 
+State records (docs/recording-format.md): the deadlines are aligned with the run's clock (period boundary j is at
+t = j·dt), and the plant is advanced boundary by boundary; at every boundary with j ≡ 0 (mod `STATE_EVERY`) the
+loop records the simulated truth there, so states lie exactly on the 10 ms grid with no gap whatever the loop's
+lateness: a tick that wakes several periods late records each grid instant it passed (the plant's state at that
+instant under the held command or the watchdog's stop, exact for a zero-order hold), before its own records.
+
 Plants (docs/agents.md "Plant"): `PlanarPlant`, the planar-motor model of `minifab.control.plant` (four motors with
 skew derating, quantised noisy sensor, observer, optional disturbance pulses) stepped one control period at a time
 (`minifab.control.plant_sim.PlantStepper`); the brain then sees the observer's estimate (``plant.x``, ``plant.v``) and
@@ -42,7 +48,8 @@ from minifab.control.stop import StopController
 
 log = logging.getLogger("minifab.agents.runtime.control_loop")
 
-#: Control periods between two state records (1 kHz loop → 100 Hz states).
+#: Control periods between two state records (1 kHz loop → 100 Hz states): a state is recorded at every instant
+#: t = n · STATE_EVERY · dt of the run's clock, whether or not a tick ran then (`ControlLoop` "State records").
 STATE_EVERY = 10
 #: Missed periods the drive keeps the last command (zero-order hold) before its watchdog brakes (Φ_S). One: Φ_V's
 #: feedback −k(ẋ − v̂) held over n periods scales a velocity error by 1 − n·k·dt (k·dt = 0.8 at 1 kHz), so holding
@@ -153,6 +160,8 @@ class ControlLoop(threading.Thread):
         self._mode = "s"
         self._phase = brain.phase
         self._stoppers: dict[int, StopController] = {}
+        self._j = 0  # the plant's state is at period boundary j of the run's clock (t = j·dt)
+        self._grid: list[rec.State] = []  # state records of the grid instants passed since the last tick
         self.latest: tuple[PhysicalState, Any] | None = None  # (state, active certificate), swapped every tick
         self._snapshot()
 
@@ -209,8 +218,13 @@ class ControlLoop(threading.Thread):
     def _run(self) -> None:
         dt = self.dt
         mono = time.monotonic
-        start = mono()
-        k = 0
+        # Period boundary j is at run time j·dt, i.e. at monotonic time start + j·dt (the clock is monotonic plus
+        # an offset, `recording.RunClock`); k counts boundaries from there, the plant's state is at boundary k.
+        now = mono()
+        t_now = self.clock()
+        start = now - t_now
+        k = math.floor(t_now / dt)
+        self._j = k
         last_overrun_record = -math.inf
         stats = self.stats
         if self._first is not None:
@@ -223,7 +237,7 @@ class ControlLoop(threading.Thread):
                 time.sleep(deadline - now)
                 now = mono()
             # Periods elapsed since tick k: normally 1; more means missed periods (overruns).
-            elapsed = int((now - start) / dt) - k
+            elapsed = math.floor((now - start) / dt) - k
             if elapsed < 1:
                 elapsed = 1
             lateness = now - deadline
@@ -261,10 +275,27 @@ class ControlLoop(threading.Thread):
         1 + `WATCHDOG_PERIODS` periods, then the watchdog's safety stop over the rest."""
         hold = 1 + WATCHDOG_PERIODS
         if elapsed > hold:
-            self.plant.advance(self._u, hold * self.dt)
+            self._hold(self._u, hold)
             self._drive_stop(elapsed - hold)
         else:
-            self.plant.advance(self._u, elapsed * self.dt)
+            self._hold(self._u, elapsed)
+        if self._grid:  # the state records of the grid instants passed, before the tick's own records (t order)
+            self.post("records", self._grid)
+            self._grid = []
+
+    def _hold(self, u, periods: int, mode: str | int | None = None) -> None:
+        """The plant under command u over ``periods`` periods, split at the state grid: the simulated truth at
+        every grid boundary passed is queued as a state record (``mode``: the controller mode it shows)."""
+        plant, dt = self.plant, self.dt
+        while periods > 0:
+            n = min(periods, STATE_EVERY - self._j % STATE_EVERY)
+            plant.advance(u, n * dt)
+            self._j += n
+            periods -= n
+            if self._j % STATE_EVERY == 0:  # the simulated truth: what the monitor audits
+                t = round(self._j * dt, 9)
+                self._grid.append(self.brain.state_record(t, plant.true_x, plant.true_v,
+                                                          self._mode if mode is None else mode))
 
     def _drive_stop(self, periods: int) -> None:
         """The drive's watchdog: no new command for `WATCHDOG_PERIODS` periods, so it runs the safety stop Φ_S of
@@ -277,10 +308,10 @@ class ControlLoop(threading.Thread):
         # The active controller's area: the leg's while travelling; while dwelling (or idle at a goal) the brain's
         # controller still holds the last goal (its feedback must not be held over a long stall either).
         certificate = leg.certificate if leg is not None else getattr(brain.controller, "certificate", None)
-        plant, dt = self.plant, self.dt
+        plant = self.plant
         if certificate is None:  # no active controller: nothing commanded
             self._u = (0.0, 0.0, 0.0)
-            plant.advance(self._u, periods * dt)
+            self._hold(self._u, periods, "s")
             return
         stopper = self._stoppers.get(id(certificate))
         if stopper is None:
@@ -291,9 +322,9 @@ class ControlLoop(threading.Thread):
             if plan is None or (plant.exact and abs(v[0]) + abs(v[1]) + abs(v[2]) < 1e-7):
                 if plan is not None:
                     plant.v = [0.0, 0.0, 0.0]
-                plant.advance((0.0, 0.0, 0.0), (periods - done) * dt)
+                self._hold((0.0, 0.0, 0.0), periods - done, "s")
                 break
-            plant.advance(stopper.command(plan, v), dt)
+            self._hold(stopper.command(plan, v), 1, "s")
         self._u = (0.0, 0.0, 0.0)
 
     def _tick(self, t: float, k: int) -> None:
@@ -335,8 +366,6 @@ class ControlLoop(threading.Thread):
         if brain.phase != self._phase:
             self._phase = brain.phase
             self.post("phase", brain.phase)
-        if k % STATE_EVERY == 0:  # the simulated truth: what the monitor audits
-            self.post("records", [brain.state_record(t, self.plant.true_x, self.plant.true_v, self._mode)])
 
     def _emit(self, out: BrainOutput, t: float) -> None:
         for record in out.records:

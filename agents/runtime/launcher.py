@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,17 +29,23 @@ from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import courier_ids, start_places
 from minifab.agents.runtime.agent import agent_command
 from minifab.agents.runtime.defaults import DEFAULT_PLANT
+from minifab.agents.runtime.hosts import MONITOR, HostsPlan
 from minifab.agents.runtime.supervisor import EXITED, Child, ChildExited, Supervisor
+from minifab.layouts.cache import CacheSettings, CacheState, default_cache_dir, load_layout_cached, plant_layout_cached
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.loader import load_layout
 from minifab.layouts.model import Layout
 from minifab.protocol.zenoh_config import free_ports
 
-__all__ = ["CONTRACT_KEYS", "STOP_GRACE", "Fleet", "FleetSpec", "ordered_summary",
-           "run_fleet", "start_spec"]
+__all__ = ["CONTRACT_KEYS", "REALTIME_LIMIT", "STOP_GRACE", "Fleet", "FleetSpec", "ordered_summary",
+           "print_host_commands", "realtime_line", "run_fleet", "start_spec", "startup_line"]
+
 
 #: Seconds a process gets to stop after SIGTERM before it is killed.
 STOP_GRACE = 15.0
+#: A run is real time when fewer than this fraction of its control periods were missed (`realtime_line`).
+REALTIME_LIMIT = 0.01
+
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,11 @@ class FleetSpec:
     test_faults: bool = False  # agents accept test-only faults on stdin (`minifab agent --test-faults`)
     connect: Mapping[str, Sequence[str]] | None = None  # per courier: its --connect (default: every other process)
     gossip: bool = True  # Zenoh gossip scouting of the agents (off: only the --connect endpoints)
+    cache: CacheSettings = field(default_factory=CacheSettings)  # the certification cache of launcher and agents
+    zenoh_config: Path | None = None  # every process's --zenoh-config (a Zenoh JSON5 file)
+    mode: str | None = None  # every process's --mode (peer, client: then they neither listen nor list each other)
+    hosts: HostsPlan | None = None  # which host runs each process (`runtime.hosts`; the commands are printed)
+    tls: Path | None = None  # the factory PKI folder (`minifab pki init`): mutual TLS, identity folder tls/<name> each
 
 
 def start_spec(place: Any) -> str:
@@ -80,10 +91,21 @@ class Fleet:
     """A launched factory; use as a context manager (stops everything on exit)."""
 
     def __init__(self, spec: FleetSpec, *, layout: Layout | None = None,
-                 on_line: Callable[[str, str], None] | None = None) -> None:
+                 on_line: Callable[[str, str], None] | None = None,
+                 progress: Callable[[str], None] | None = None) -> None:
+        self.launched = time.monotonic()  # start-up figures (`startup`) count from here
+        self.progress = progress  # one line per start-up phase
+        #: Start-up figures: cache state, seconds to certify, to every agent running, to the first mission.
+        self.startup: dict[str, Any] = {}
         if spec.couriers < 1:
             raise InputError(f"--couriers {spec.couriers}: must be at least 1")
+        if spec.mode == "client" and spec.zenoh_config is None:
+            raise InputError("--mode client: clients reach each other only through a router; give --zenoh-config "
+                             "FILE whose connect/endpoints name it (docs/deployment.md)")
         self.spec = spec
+        # one cache directory for the launcher and its agents, resolved here (not by each agent's environment)
+        self.cache = spec.cache if spec.cache.directory is not None or not spec.cache.enabled else \
+            CacheSettings(directory=default_cache_dir())
         self.layout = layout or load_layout(spec.layout, certify_goals=False)
         self.ids = list(spec.ids) if spec.ids else courier_ids(spec.couriers)
         self.factory = spec.factory or f"run{os.getpid()}x{int(time.time() * 1000) % 10**8}"
@@ -102,6 +124,10 @@ class Fleet:
         if len(ports) < len(self.ids) + 1:
             raise InputError(f"--base-port: need {len(self.ids) + 1} ports, got {len(ports)}")
         self.endpoints = [f"tcp/{spec.host}:{p}" for p in ports[: len(self.ids) + 1]]
+        if spec.hosts is not None:  # each process listens on its host's address
+            self.endpoints = [f"tcp/{spec.hosts.host_of(n).address}:{p}"
+                              for n, p in zip([*self.ids, MONITOR], ports, strict=False)]
+        self.identities = self._issue_identities()
         if spec.starts is not None:
             self.starts = {c: spec.starts[c] for c in self.ids}
         else:
@@ -133,22 +159,59 @@ class Fleet:
         others = [e for i, e in enumerate(self.endpoints) if i != index and (spec.monitor or i < len(self.ids))]
         if spec.connect is not None:
             others = [*spec.connect[cid], *self.endpoints[len(self.ids):len(self.ids) + spec.monitor]]
+        elif spec.hosts is not None:
+            others = spec.hosts.connect_for(cid, self._listening())
         missions = spec.missions.get(cid, ()) if spec.missions is not None else None
+        listen = [self.endpoints[index]]
+        if spec.mode == "client":  # a client listens nowhere and reaches the others through its router (the file)
+            listen, others = [], []
         return agent_command(spec.layout, cid, self.ids, self.starts[cid], factory=self.factory,
-                             listen=[self.endpoints[index]], connect=others, db=self.db(cid),
+                             listen=listen, connect=others, db=self.db(cid),
                              record=self.recording(cid), t0=self.t0, missions=missions,
                              seed=spec.seed if spec.missions is None else None, stop_on_eof=True,
                              stats_every=spec.stats_every, realtime=spec.realtime, wait_go=True,
                              plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
-                             gossip=spec.gossip)
+                             gossip=spec.gossip, zenoh_args=[*self._zenoh_args(), *self._tls_args(cid)],
+                             cache=self.cache)
+
+    def _issue_identities(self) -> dict[str, Path]:
+        """With ``spec.tls``: every process's identity folder (issued now if missing), endpoints made ``tls/``."""
+        spec = self.spec
+        if spec.tls is None:
+            return {}
+        from minifab.agents.pki.authority import ensure_identities
+
+        self.endpoints = ["tls/" + e.split("/", 1)[1] for e in self.endpoints]
+        names = [*self.ids, *([MONITOR] if spec.monitor else [])]
+        hosts = {n: [spec.host] if spec.hosts is None else [spec.hosts.host_of(n).address] for n in names}
+        return ensure_identities(spec.tls, {n: "courier" if n in self.ids else "viewer" for n in names}, hosts)
+
+    def _tls_args(self, name: str) -> list[str]:
+        """``--tls`` of process ``name`` (its identity folder), none without TLS."""
+        folder = self.identities.get(name)
+        return [] if folder is None else ["--tls", str(folder)]
+
+    def _zenoh_args(self) -> list[str]:
+        from minifab.agents.options import zenoh_argv
+
+        return zenoh_argv(self.spec.zenoh_config, self.spec.mode)
 
     def _monitor_cmd(self) -> list[str]:
         cmd = [sys.executable, "-m", "minifab.agents", "monitor", "--factory", self.factory, "--layout",
-               str(self.spec.layout), "--listen", self.endpoints[-1], "--json", str(self.monitor_json),
-               "--progress", repr(self.spec.monitor_progress)]
-        for endpoint in self.endpoints[: len(self.ids)]:
-            cmd += ["--connect", endpoint]
-        return cmd
+               str(self.spec.layout), "--json", str(self.monitor_json), "--progress", repr(self.spec.monitor_progress)]
+        if self.spec.mode != "client":
+            cmd += ["--listen", self.endpoints[-1]]
+            connect = self.endpoints[: len(self.ids)]
+            if self.spec.hosts is not None:
+                connect = self.spec.hosts.connect_for(MONITOR, self._listening())
+            for endpoint in connect:
+                cmd += ["--connect", endpoint]
+        return cmd + self._zenoh_args() + self._tls_args(MONITOR)
+
+    def _listening(self) -> dict[str, str]:
+        """Every process's listen endpoint by name (the monitor's only if there is one)."""
+        names = [*self.ids, *([MONITOR] if self.spec.monitor else [])]
+        return dict(zip(names, self.endpoints, strict=False))
 
     def commands(self) -> dict[str, list[str]]:
         """Every process's command line, by name."""
@@ -159,9 +222,36 @@ class Fleet:
         """Start a new life of one process (RuntimeError if it still runs)."""
         self.procs[name].spawn()
 
+    def _say(self, line: str) -> None:
+        if self.progress is not None:
+            self.progress(line)
+
+    def certify(self) -> None:
+        """Validate and certify the layout for the agents' plant once, into the cache the agents read, before any
+        agent starts (each then loads the certificates instead of computing them). Nothing without a cache."""
+        spec = self.spec
+        cache = self.cache.open()
+        if cache is None:
+            self.startup.update(cache=str(CacheState.OFF), certify_s=None)
+            self._say(f"layout {self.layout.name!r}: no certification cache (--no-cache): every agent certifies it")
+            return
+        began = time.monotonic()
+        self._say(f"certifying layout {self.layout.name!r} for the {spec.plant} plant ...")
+        if spec.plant == "ideal":
+            result = load_layout_cached(spec.layout, cache=cache)
+        else:
+            result = plant_layout_cached(spec.layout, cache=cache)
+        took = time.monotonic() - began
+        self.startup.update(cache=str(result.state), certify_s=round(took, 3))
+        stored = "cached" if result.state == CacheState.WARM else f"{result.state} cache, stored in {cache.directory}"
+        self._say(f"certified layout {self.layout.name!r} in {took:.2f} s ({stored})")
+
     def start(self) -> Fleet:
-        """Spawn every process (if one cannot be spawned, stop those that were and re-raise)."""
+        """Certify the layout (`certify`), then spawn every process (if one cannot be spawned, stop those that were
+        and re-raise)."""
         try:
+            self.certify()
+            self._say(f"starting {len(self.ids)} agents" + (" and a monitor" if self.spec.monitor else ""))
             for name in self.procs:
                 self.spawn(name)
         except BaseException:
@@ -194,6 +284,11 @@ class Fleet:
         for cid in self.ids:
             self.send(cid, "go")
         self.wait_started(timeout)
+        self.startup["all_running_s"] = round(time.monotonic() - self.launched, 3)
+        ready = [e["ready_s"] for c in self.ids for e in self.seen(c, "ready") if "ready_s" in e]
+        if ready:
+            self.startup["agent_ready_s"] = [min(ready), max(ready)]
+        self._say(f"all {len(self.ids)} agents running after {self.startup['all_running_s']:.1f} s")
 
     def restart(self, name: str) -> None:
         """Start a (killed or stopped) agent again with the same command line: it recovers its persisted state."""
@@ -257,8 +352,10 @@ class Fleet:
             for loop in lives:
                 overruns += loop["overruns"]
                 periods += loop["periods"]
+        fraction = overruns / periods if periods else None
         out["total"] = {"overruns": overruns, "periods": periods,
-                        "overrun_fraction": round(overruns / periods, 6) if periods else None}
+                        "overrun_fraction": round(fraction, 6) if fraction is not None else None,
+                        "real_time": fraction is not None and fraction < REALTIME_LIMIT}
         return out
 
     def merge(self, out: str | Path) -> int:
@@ -292,10 +389,64 @@ CONTRACT_KEYS = ("missions_completed", "collisions", "area_violations", "reserva
                  "deadlocks_resolved", "longest_wait_s", "acquire_latency_ms", "throughput_per_min")
 
 
+def realtime_line(summary: dict[str, Any]) -> str:
+    """The run's timing verdict in one plain line (separate from the safety verdict): the control loops' overrun
+    fraction and whether the run was real time (under `REALTIME_LIMIT` of the periods missed)."""
+    total = summary["control_loop"]["total"]
+    if not total["periods"]:
+        return "timing: no control-loop counters (no agent life ended cleanly): real time unknown"
+    fraction = total["overrun_fraction"]
+    what = f"{total['overruns']} of {total['periods']} control periods missed ({100 * fraction:.2f} %)"
+    if total["real_time"]:
+        return f"timing: real time: {what}, under the {100 * REALTIME_LIMIT:g} % limit"
+    return (f"timing: NOT REAL TIME: {what}, over the {100 * REALTIME_LIMIT:g} % limit; the machine could not keep "
+            "the 1 kHz loops (the safety verdict still holds for the run as it happened; the drives held or braked "
+            "over the missed periods)")
+
+
+def startup_line(startup: dict[str, Any]) -> str:
+    """The start-up figures of a run (`Fleet.startup`) in one line."""
+    parts = [f"certification cache {startup.get('cache', 'n/a')}"]
+    if startup.get("certify_s") is not None:
+        parts.append(f"layout certified in {startup['certify_s']:.2f} s")
+    if "agent_ready_s" in startup:
+        low, high = startup["agent_ready_s"]
+        parts.append(f"agents ready {low:.2f}–{high:.2f} s after their start")
+    if "all_running_s" in startup:
+        parts.append(f"all agents running after {startup['all_running_s']:.2f} s")
+    if "first_mission_s" in startup:
+        parts.append(f"first mission done after {startup['first_mission_s']:.2f} s")
+    return "start-up: " + ", ".join(parts)
+
+
 def ordered_summary(summary: dict[str, Any]) -> dict[str, Any]:
     """The issue's keys first, then the rest."""
     return {**{k: summary[k] for k in CONTRACT_KEYS if k in summary},
             **{k: v for k, v in summary.items() if k not in CONTRACT_KEYS}}
+
+
+def print_host_commands(spec: FleetSpec, out: Callable[[str], None] = print) -> int:
+    """A fleet on several hosts (``spec.hosts``): each host's router and process command lines
+    (`hosts.host_lines`), for the operator to run there; nothing is started. Exit status 0."""
+    from minifab.agents.runtime.hosts import host_lines
+
+    if spec.hosts is None:
+        raise InputError("--print-commands of several hosts needs --hosts FILE")
+    router_tls: dict[str, Path] = {}
+    if spec.tls is not None:  # router identities first: every process reads the identity table once, at start
+        from minifab.agents.pki.authority import ensure_identities
+        from minifab.agents.runtime.hosts import router_identities
+
+        names, addresses = router_identities(spec.hosts)
+        folders = ensure_identities(spec.tls, dict.fromkeys(names.values(), "router"), addresses)
+        router_tls = {host: folders[name] for host, name in names.items()}
+    fleet = Fleet(spec)
+    try:
+        for line in host_lines(spec.hosts, fleet.commands(), fleet.factory, router_tls=router_tls):
+            out(line)
+    finally:
+        fleet.supervisor.close()
+    return 0
 
 
 def run_fleet(spec: FleetSpec, duration: float, *, record: str | Path | None = None,
@@ -306,7 +457,7 @@ def run_fleet(spec: FleetSpec, duration: float, *, record: str | Path | None = N
         if progress is not None and name == "monitor" and line.startswith("monitor "):
             progress(line)
 
-    fleet = Fleet(spec, on_line=on_line)
+    fleet = Fleet(spec, on_line=on_line, progress=progress)
     stop = stop or threading.Event()
     with fleet:
         if progress is not None:
@@ -317,13 +468,17 @@ def run_fleet(spec: FleetSpec, duration: float, *, record: str | Path | None = N
             fleet.go(start_timeout)
         began = time.monotonic()
         if progress is not None:
-            progress(f"all {len(fleet.ids)} agents running; {duration:g} s of missions")
+            progress(f"{duration:g} s of missions")
         next_line = began + 5.0
         while not stop.is_set():
             left = began + duration - time.monotonic()
             if left <= 0:
                 break
             stop.wait(min(left, max(0.0, next_line - time.monotonic()), 0.5))  # a period, not synchronisation
+            if "first_mission_s" not in fleet.startup and any(fleet.missions_done(c) for c in fleet.ids):
+                fleet.startup["first_mission_s"] = round(time.monotonic() - fleet.launched, 3)
+                if progress is not None:
+                    progress(f"first mission done after {fleet.startup['first_mission_s']:.1f} s")
             if progress is not None and time.monotonic() >= next_line:
                 next_line += 5.0
                 done = sum(fleet.missions_done(c) for c in fleet.ids)
@@ -335,4 +490,6 @@ def run_fleet(spec: FleetSpec, duration: float, *, record: str | Path | None = N
     fleet.merge(merged)
     summary = fleet.audit(merged, ran)
     summary["recording"] = str(merged)
+    summary["startup"] = dict(fleet.startup)
     return ordered_summary(summary)
+

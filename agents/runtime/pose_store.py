@@ -8,6 +8,9 @@ the mission in progress. A restarted agent "senses" the courier at that rest pos
 position sensor instead), takes its held areas from the protocol node's SQLite store, and carries on.
 
 The file is small JSON written to a temporary file and renamed (atomic on POSIX), so a kill never leaves it torn.
+At start the pose and the node's holdings are checked against each other (`holdings_disagreement`): a lost file
+while the store holds areas, or a pose in an area the store does not hold, keeps the courier still (docs/protocol.md
+"Hostile input, wire versions and identities").
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ def state_path(db: str | Path) -> Path:
 
 
 def save_state(path: Path, state: PhysicalState) -> None:
+    """Write ``state`` atomically (a temporary file renamed over ``path``)."""
     data = {"format": FORMAT, **asdict(state)}
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, separators=(",", ":")), encoding="utf-8")
@@ -91,3 +95,20 @@ def load_state(path: Path) -> PhysicalState | None:
         raise InputError(f"{path}: key 't': must be a number, got {t!r}")
     return PhysicalState(float(t), _triple(data, "x", path), _triple(data, "v", path), _triple(data, "rest", path),
                          **optional, **counts)
+
+
+def holdings_disagreement(path: Path, persisted: PhysicalState | None, held: frozenset[str], db: Path) -> str | None:
+    """Why the persisted pose and the node's holdings disagree at start, or None if they agree.
+
+    They agree when the courier never ran (no file, nothing held) or when the area the courier was in is held. A
+    lost file while the store holds areas, or a pose in an area the store does not hold, is a disagreement: the
+    courier must not move (it may stand anywhere in what it holds, or in an area nobody reserved for it)."""
+    if persisted is None:
+        if held:
+            return (f"{path}: no persisted pose, but the node's store {db} holds {sorted(held)}: the courier stands "
+                    f"somewhere in them; it keeps them and does not move until an operator places it")
+        return None
+    if persisted.area is not None and persisted.area not in held:
+        return (f"{path}: the persisted pose is in area {persisted.area!r}, but the node's store {db} holds "
+                f"{sorted(held)}: the courier keeps what it holds and does not move until an operator acts")
+    return None

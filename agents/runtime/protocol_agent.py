@@ -15,10 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from minifab.agents.errors import InputError
+from minifab.agents.options import zenoh_options
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.keys import check_name
+from minifab.protocol.operator_auth import authority_of
 from minifab.protocol.outputs import Deadlock, Granted, Refused, Released
-from minifab.protocol.runner import AcquireTimedOut, ForceReleased, NodeRunner, PeerChange, to_jsonable
+from minifab.protocol.runner import AcquireTimedOut, ForceReleased, NodeRunner, PeerChange, StoreFailed, to_jsonable
 from minifab.protocol.transport import ZenohTransport
 from minifab.protocol.zenoh_config import SessionSettings, parse_endpoints
 
@@ -83,8 +85,10 @@ def build_node(
     durability: str = "full",
     lazy_held: bool = False,
     thrifty: bool = False,
+    force_authority: Any = None,
 ) -> Any:
-    """The core's `ReservationNode` over a durable `SqliteStore`."""
+    """The core's `ReservationNode` over a durable `SqliteStore`; ``force_authority``: the check of operators'
+    force-release authorizations (`minifab.protocol.operator_auth.authority_of`; None: believe any)."""
     from minifab.protocol.config import NodeConfig
     from minifab.protocol.node import ReservationNode
     from minifab.protocol.store import SqliteStore
@@ -97,7 +101,8 @@ def build_node(
         db.parent.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise InputError(f"--db {db}: cannot create its folder: {error.strerror}") from None
-    return ReservationNode(node_id, roster, conflicts, SqliteStore(db, durability), config)
+    return ReservationNode(node_id, roster, conflicts, SqliteStore(db, durability), config,
+                           force_authority=force_authority)
 
 
 def emit(event: str, **fields: Any) -> None:
@@ -151,6 +156,7 @@ class Agent:
         self.tasks: set[asyncio.Task[Any]] = set()
         self.done = asyncio.Event()
         self.mesh_complete = False
+        self.failed = ""  # the store failed (`StoreFailed`): the process stops, exit status 1
 
     def on_output(self, event: Any) -> None:
         """Print one JSON line for a node output or runner event (answers of reported requests are printed by
@@ -164,6 +170,10 @@ class Agent:
                 self.mesh_complete = complete
             case ForceReleased():
                 emit("force_released", courier=event.courier)
+            case StoreFailed():
+                emit("store_failed", error=event.message)
+                self.failed = event.message
+                self.done.set()
             case Released():
                 emit("released", areas=sorted(event.areas))
             case Deadlock():
@@ -310,10 +320,12 @@ async def serve(args: argparse.Namespace) -> int:
         listen=parse_endpoints(args.listen, "--listen"),
         connect=parse_endpoints(args.connect, "--connect"),
         multicast_scouting=args.multicast,
+        **zenoh_options(args),
     )
     voters = parse_voters(args.voters, roster)
     node = build_node(
-        node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability, args.lazy_held, args.thrifty
+        node_id, roster, conflicts, args.db, args.retransmit_ms, voters, args.durability, args.lazy_held, args.thrifty,
+        force_authority=authority_of(settings.tls),
     )
     transport = CountingTransport(args.factory, node_id, roster, settings)
     runner = NodeRunner(node, transport)
@@ -336,4 +348,4 @@ async def serve(args: argparse.Namespace) -> int:
         with contextlib.suppress(Exception):
             node.store.close()
         emit("bye", node=node_id)
-    return 0
+    return 1 if agent.failed else 0

@@ -11,20 +11,29 @@ Latencies are measured inside the requesting process (request → ``Granted``). 
 
 With ``voters`` K < N the last K agents are the committee (the uncontended probers are then non-voters: 2K messages
 per acquisition).
+
+`bench_flood` (`minifab bench flood`): one agent's uncontended acquisitions without and then under a flood of
+malformed messages from a rogue session (`Flooder`), and the ratio of the medians.
 """
 
 from __future__ import annotations
 
 import contextlib
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from minifab.agents.runtime.protocol_fleet import AgentProcess, Event, Fleet, count_overlaps
+import zenoh
 
-__all__ = ["ACQUIRE_PATH", "RELEASE_PATH", "bench_one", "committee_of", "percentile"]
+from minifab.agents.runtime.protocol_fleet import AgentProcess, Event, Fleet, count_overlaps
+from minifab.protocol.keys import FactoryKeys
+from minifab.protocol.zenoh_config import SessionSettings, build_config, loopback_endpoint
+
+__all__ = ["ACQUIRE_PATH", "FLOOD_PAYLOADS", "RELEASE_PATH", "Flooder", "bench_flood", "bench_one", "committee_of",
+           "percentile"]
 
 #: Message types of the acquisition path and of the release path.
 ACQUIRE_PATH = ("req", "grant", "queued", "inquire", "relinquish", "held", "probe")
@@ -79,9 +88,11 @@ def bench_one(
     lazy_held: bool = False,
     thrifty: bool = False,
     progress: Callable[[str], None] | None = None,
+    tls: bool = False,
 ) -> dict[str, Any]:
     """One row of the benchmark: a fleet of ``size`` agents through the three phases (module docstring).
-    ``progress`` gets one line per phase."""
+    ``progress`` gets one line per phase; ``tls``: the agents run with mutual TLS and the factory's access control
+    (a fresh factory CA for the row)."""
 
     def _progress(size: int, t0: float, what: str) -> None:
         if progress is not None:
@@ -96,7 +107,13 @@ def bench_one(
         args += ["--voters", ",".join(committee)]
     with contextlib.ExitStack() as stack:
         workdir = None if db_dir is None else Path(stack.enter_context(tempfile.TemporaryDirectory(dir=db_dir)))
-        fleet = stack.enter_context(Fleet(size, areas=areas, extra=args, workdir=workdir))
+        pki = None
+        if tls:
+            from minifab.agents.pki.authority import init_ca
+
+            pki = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="minifab-bench-pki-"))) / "pki"
+            init_ca(pki, "bench")
+        fleet = stack.enter_context(Fleet(size, areas=areas, extra=args, workdir=workdir, tls=pki))
         fleet.wait_mesh(timeout=30 + 2 * size)
         setup_s = time.monotonic() - t_start
         _progress(size, t_start, "mesh up; warm-up")
@@ -142,6 +159,7 @@ def bench_one(
         "uncontended_gap_ms": gap_ms,
         "lazy_held": lazy_held,
         "thrifty": thrifty,
+        "tls": tls,
         "message_bound": 2 * (size - 1) if committee is None else 2 * voter_count,
         "uncontended_ms": {"p50": percentile(latencies, 50), "p99": percentile(latencies, 99), "n": len(latencies)},
         "contended_ms": {"p50": percentile(c_lat, 50), "p99": percentile(c_lat, 99), "n": len(c_lat)},
@@ -167,3 +185,127 @@ def committee_of(size: int, voters: int | None) -> list[str] | None:
     if voters is None or voters >= size:
         return None
     return [f"n{i:02d}" for i in range(size - voters, size)]
+
+
+# ------------------------------------------------------------------------------------------------ flood
+
+#: Kinds of malformed payload the flooder cycles through (each is dropped by a different check of the receiver).
+FLOOD_PAYLOADS = (
+    b"\x00\xffnot json",  # not UTF-8 JSON
+    b'{"v":2,"t":"req","s":"%s","c":1}',  # the right version and type, keys missing
+    b'{"v":99,"t":"req"}',  # another wire version
+    b"[1,2,3]",  # JSON, not an object
+)
+
+
+class Flooder:
+    """A rogue Zenoh session linked to every agent that publishes ``rate`` malformed messages per second on the
+    protocol key space, paced in 10 ms slices, until `stop`: on the broadcast keys of every roster name and of an
+    unknown one, and on the keys directed to the first agent (the prober of `bench_flood`), so that every message
+    reaches the prober. A thread of the benchmark process (not an agent's): its CPU competes with the agents like
+    any load."""
+
+    def __init__(self, fleet: Fleet, rate: float) -> None:
+        self.rate = rate
+        self.sent = 0
+        self.behind_s = 0.0  # how far the flooder fell behind its schedule in total (it could not keep the rate)
+        keys = FactoryKeys(fleet.factory)
+        senders = [*fleet.names, "intruder"]
+        target = fleet.names[0]  # the prober: every flood message reaches it (broadcasts reach the others too)
+        key_list = [keys.broadcast(s) for s in senders] + [keys.directed(target, s) for s in senders if s != target]
+        self._session = zenoh.open(build_config(SessionSettings(connect=tuple(loopback_endpoint(p)
+                                                                              for p in fleet.ports))))
+        self._publishers = [self._session.declare_publisher(k, congestion_control=zenoh.CongestionControl.DROP)
+                            for k in key_list]
+        self._payloads = [p.replace(b"%s", s.encode()) if b"%s" in p else p
+                          for s in senders for p in FLOOD_PAYLOADS]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="flooder", daemon=True)
+
+    def start(self) -> Flooder:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        per_slice = max(1, round(self.rate * 0.01))
+        publishers, payloads = self._publishers, self._payloads
+        n_pub, n_pay = len(publishers), len(payloads)
+        i = 0
+        next_at = time.monotonic()
+        while not self._stop.is_set():
+            for _ in range(per_slice):
+                publishers[i % n_pub].put(payloads[i % n_pay])
+                i += 1
+            self.sent = i
+            next_at += per_slice / self.rate
+            delay = next_at - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)  # pacing of the load, not synchronisation
+            else:
+                self.behind_s = -delay
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        for pub in self._publishers:
+            with contextlib.suppress(Exception):
+                pub.undeclare()
+        self._session.close()
+
+
+def _drops(fleet: Fleet) -> dict[str, int]:
+    """Every agent's drop counters (node and transport), summed."""
+    totals: dict[str, int] = {}
+    for agent in fleet.agents:
+        snap = agent.request("snapshot", "snapshot", 30)["snapshot"]
+        counted = {k: v for k, v in snap["counters"].items() if k in ("malformed", "wrong_version", "unknown_sender",
+                                                                       "out_of_bounds")}
+        counted.update({f"transport_{k}": v for k, v in snap.get("transport", {}).items() if k.startswith("dropped")})
+        for key, value in counted.items():
+            totals[key] = totals.get(key, 0) + value
+    return totals
+
+
+def bench_flood(
+    rate: float,
+    *,
+    size: int = 3,
+    samples: int = 200,
+    gap_ms: float = 5.0,
+    db_dir: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Uncontended acquisitions of one agent of a fleet of ``size``, without and then under a flood of ``rate``
+    malformed messages per second (`Flooder`); their medians and the ratio (docs/performance.md)."""
+    say = progress or (lambda line: None)
+    areas = [f"U{i}" for i in range(size)]
+    with contextlib.ExitStack() as stack:
+        workdir = None if db_dir is None else Path(stack.enter_context(tempfile.TemporaryDirectory(dir=db_dir)))
+        fleet = stack.enter_context(Fleet(size, areas=areas, workdir=workdir))
+        fleet.wait_mesh(timeout=30 + 2 * size)
+        prober = fleet.agents[0]
+        _run_loops([prober], areas[:1], 5, 120)  # warm-up
+        say("  quiet: uncontended acquisitions")
+        (quiet,) = _run_loops([prober], areas[:1], samples, 300, gap_ms=gap_ms)
+        before = _drops(fleet)
+        say(f"  flood of {rate:.0f} malformed messages/s: uncontended acquisitions")
+        flooder = Flooder(fleet, rate).start()
+        begin = time.monotonic()
+        try:
+            (flooded,) = _run_loops([prober], areas[:1], samples, 300, gap_ms=gap_ms)
+        finally:
+            wall = time.monotonic() - begin
+            flooder.stop()
+        dropped = _diff(_drops(fleet), before)
+    q50, f50 = percentile(quiet["latencies_ms"], 50), percentile(flooded["latencies_ms"], 50)
+    return {
+        "agents": size,
+        "flood_rate_per_s": rate,
+        "flood_sent": flooder.sent,
+        "flood_achieved_per_s": flooder.sent / wall if wall > 0 else float("nan"),
+        "quiet_ms": {"p50": q50, "p99": percentile(quiet["latencies_ms"], 99), "n": len(quiet["latencies_ms"])},
+        "flood_ms": {"p50": f50, "p99": percentile(flooded["latencies_ms"], 99), "n": len(flooded["latencies_ms"])},
+        "median_ratio": f50 / q50 if q50 else float("nan"),
+        "dropped": dropped,
+        "failures": quiet["failures"] + flooded["failures"],
+    }

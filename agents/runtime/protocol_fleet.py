@@ -30,14 +30,18 @@ LIFE_KEY = "incarnation_of_process"
 
 def protocol_agent_command(factory: str, node_id: str, roster: Sequence[str], listen_port: int,
                            connect_ports: Sequence[int], db: Path, areas: Sequence[str],
-                           extra: Sequence[str] = ()) -> list[str]:
-    """The command line of one protocol agent (the module itself: faster than the CLI's command discovery)."""
+                           extra: Sequence[str] = (), tls: Path | None = None) -> list[str]:
+    """The command line of one protocol agent (the module itself: faster than the CLI's command discovery);
+    ``tls``: its identity folder (then its endpoints are ``tls/127.0.0.1:P``)."""
+    def endpoint(port: int) -> str:
+        return loopback_endpoint(port) if tls is None else f"tls/127.0.0.1:{port}"
+
     return [
         sys.executable, "-m", "minifab.agents.commands.protocol_agent",
         "--factory", factory, "--id", node_id, "--roster", ",".join(roster),
-        "--areas", ",".join(areas), "--listen", loopback_endpoint(listen_port),
-        *[arg for port in connect_ports for arg in ("--connect", loopback_endpoint(port))],
-        "--db", str(db), *extra,
+        "--areas", ",".join(areas), "--listen", endpoint(listen_port),
+        *[arg for port in connect_ports for arg in ("--connect", endpoint(port))],
+        "--db", str(db), *(("--tls", str(tls)) if tls is not None else ()), *extra,
     ]  # fmt: skip
 
 
@@ -139,8 +143,17 @@ class Fleet:
         groups: Sequence[Sequence[int]] | None = None,
         workdir: Path | None = None,
         extra: Sequence[str] = (),
+        tls: Path | None = None,
     ) -> None:
+        """``tls``: a factory PKI folder (`minifab pki init`): every agent runs with mutual TLS and its own identity
+        folder ``tls/<name>`` (issued now if missing)."""
         self.names = [f"n{i:02d}" for i in range(size)]
+        self.tls = tls
+        identities: dict[str, Path | None] = dict.fromkeys(self.names)
+        if tls is not None:
+            from minifab.agents.pki.authority import ensure_identity
+
+            identities = {name: ensure_identity(tls, name, "courier") for name in self.names}
         self.supervisor = Supervisor(workdir=workdir, temp_prefix="minifab-fleet-", life_key=LIFE_KEY,
                                      keep_garbage=True)
         self.dir = self.supervisor.workdir
@@ -156,7 +169,7 @@ class Fleet:
                 name,
                 protocol_agent_command(factory, name, self.names, ports[i],
                                        [ports[j] for j in sorted(group_of[i]) if j != i],
-                                       self.dir / f"{name}.sqlite", areas, extra),
+                                       self.dir / f"{name}.sqlite", areas, extra, identities[name]),
                 self.dir / f"{name}.stderr", log_per_life=True))
             for i, name in enumerate(self.names)
         ]  # fmt: skip

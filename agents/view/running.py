@@ -130,8 +130,24 @@ def start_fleet_view(spec: Any, *, host: str, port: int, log_path: Path | None =
                      timeout: float = 60.0) -> ViewProcess:
     """Start a `minifab view` process on the launcher's fleet ``spec`` (factory and ports fixed, see
     `fleet_with_known_endpoints`), connected to every courier's endpoint; it serves once this returns."""
-    agents = [f"tcp/{spec.host}:{p}" for p in list(spec.ports)[: spec.couriers]]
+    tls = getattr(spec, "tls", None)  # the factory PKI folder: the view gets the viewer identity "view"
+    scheme = "tcp" if tls is None else "tls"
+    agents = [f"{scheme}/{spec.host}:{p}" for p in list(spec.ports)[: spec.couriers]]
+    extra: list[str] = []
+    if tls is not None:
+        from minifab.agents.pki.authority import ensure_identities
+        from minifab.agents.planning.missions import courier_ids
+
+        ids = list(spec.ids) if spec.ids else courier_ids(spec.couriers)  # the launcher's names, issued first
+        roles = {**dict.fromkeys(ids, "courier"), "monitor": "viewer", "view": "viewer"}
+        folders = ensure_identities(tls, roles, {name: [spec.host] for name in roles})
+        extra = ["--tls", str(folders["view"])]
+    from minifab.agents.options import zenoh_argv
+
+    extra += zenoh_argv(getattr(spec, "zenoh_config", None), getattr(spec, "mode", None))  # as every process's
+    if getattr(spec, "mode", None) == "client":
+        agents = []  # clients listen nowhere: the view reaches them through the router of its --zenoh-config
     process = ViewProcess(view_command(factory=spec.factory, layout=spec.layout, connect=agents, host=host,
-                                       port=port), log_path)
+                                       port=port, extra=extra), log_path)
     process.start(timeout)
     return process

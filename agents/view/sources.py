@@ -17,9 +17,11 @@ from __future__ import annotations
 import asyncio
 import bisect
 import contextlib
+import dataclasses
 import json
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,12 +47,18 @@ class LiveFeed:
     mode = "live"
 
     def __init__(self, factory: str, layout_path: str | Path, *, listen: tuple[str, ...] = (),
-                 connect: tuple[str, ...] = (), snapshot_period: float = 1.0, reorder_window: float = 0.1) -> None:
+                 connect: tuple[str, ...] = (), snapshot_period: float = 1.0, reorder_window: float = 0.1,
+                 zenoh: Mapping[str, Any] | None = None) -> None:
+        """``zenoh``: `SessionSettings` fields from ``--zenoh-config``/``--mode`` (`options.zenoh_options`)."""
         self.factory = factory
         self.keys = FactoryKeys(factory)
         self.layout = load_audit_layout(layout_path)
         self.fleet = FleetState(AuditGeometry.from_layout(self.layout), join_late=True)
-        self.monitor = LiveMonitor(factory, self.fleet, monitor_settings(listen, connect),  # type: ignore[arg-type]
+        settings = monitor_settings(listen, connect)
+        if zenoh:
+            settings = dataclasses.replace(settings, **zenoh, multicast_scouting=settings.multicast_scouting
+                                           and zenoh.get("config_file") is None)
+        self.monitor = LiveMonitor(factory, self.fleet, settings,  # type: ignore[arg-type]
                                    reorder_window=reorder_window)
         self.snapshot_period = snapshot_period
         self._poller: asyncio.Task | None = None

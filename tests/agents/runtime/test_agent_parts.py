@@ -96,7 +96,8 @@ def test_control_loop_posts_states_every_tenth_tick_and_counts_periods():
     loop.stop()
     loop.join(5)
     stats = loop.stats
-    assert stats.ticks == brain.steps >= 20 * STATE_EVERY - STATE_EVERY
+    assert stats.ticks == brain.steps
+    assert stats.periods >= 20 * STATE_EVERY - STATE_EVERY  # 20 states: 20 grid instants passed
     assert stats.periods == stats.ticks + stats.overruns
     assert loop.physical_state().rest == (0.5, 0.5, 0.0)
 

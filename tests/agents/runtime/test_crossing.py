@@ -33,12 +33,16 @@ def test_crossing_missions_are_collision_free_and_complete(launch, rt, layout):
     assert summary["missions_completed"] == 4
     done = {(r.courier, r.to) for r in rt.records(fleet) if r.type == "mission" and r.event == "done"}
     assert done == {(c, m[0]) for c, m in missions.items()}
-    for courier in fleet.ids:  # every agent ran its loop, counted its periods and wrote ≥ 100 Hz states
-        per = summary["per_courier"][courier] if "per_courier" in summary else None
+    records = rt.records(fleet)
+    for courier in fleet.ids:  # every agent ran its loop, counted its periods and kept the ≥ 100 Hz state contract
         lives = summary["control_loop"][courier]
         assert lives and lives[0]["periods"] > 1000
-        if per is not None:
-            assert per["states"] >= 0.9 * lives[0]["periods"] / 10
+        grid = [round(r.t / 0.01) for r in records if r.type == "state" and r.courier == courier]
+        # every state on the 10 ms grid, every grid instant from the first to the last present, once
+        assert all(abs(r.t / 0.01 - round(r.t / 0.01)) < 1e-6 for r in records
+                   if r.type == "state" and r.courier == courier)
+        assert grid == list(range(grid[0], grid[0] + len(grid)))
+        assert abs(len(grid) - lives[0]["periods"] / 10) <= 1  # one state per 10 periods the loop counted
     if "live_monitor" in summary:  # best effort (a subscriber may miss samples) but it saw no violation
         live = summary["live_monitor"]
         assert live["collisions"] == 0 and live["area_violations"] == 0 and live["reservation_overlaps"] == 0

@@ -24,6 +24,6 @@ def test_a_courier_that_cannot_listen_fails_the_start_gate_naming_it(tmp_path: P
         spec = FleetSpec(layout=bundled_layout("l-corridor"), couriers=2, ids=["C1", "C2"], workdir=tmp_path / "f",
                          seed=None, missions={"C1": [], "C2": []}, starts={"C1": "load", "C2": "unload"},
                          ports=ports, monitor=False)
-        with Fleet(spec) as fleet:
-            with pytest.raises(ChildExited, match=r"C2 exited before it held its start area.*Address already in use"):
-                fleet.go(timeout=600)  # a TimeoutError (after 600 s) would fail the test
+        expected = r"C2 exited before it held its start area.*Address already in use"
+        with Fleet(spec) as fleet, pytest.raises(ChildExited, match=expected):
+            fleet.go(timeout=600)  # a TimeoutError (after 600 s) would fail the test

@@ -49,7 +49,8 @@ def test_up_with_view_then_ctrl_c(tmp_path):
     reader.start()
     try:
         url = wait_line(err, r"live view: (http://127\.0\.0\.1:\d+/)", 90).group(1)
-        wait_line(err, r"all couriers placed and running", 120)
+        wait_line(err, r"all 2 agents running after \d+\.\d s", 120)  # the launcher's start-up phase line
+
         deadline = time.monotonic() + 60
         while True:  # the view follows the fleet: both couriers have a pose
             state = json.load(urllib.request.urlopen(url + "api/state", timeout=10))
