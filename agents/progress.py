@@ -30,6 +30,11 @@ class ProgressBar:
         self._bar.update(max(0, done - self._bar.n))
 
     @property
+    def done(self) -> int:
+        """The steps done so far."""
+        return int(self._bar.n)
+
+    @property
     def total(self) -> int:
         """The number of steps."""
         return int(self._bar.total or 0)
@@ -37,6 +42,10 @@ class ProgressBar:
     def note(self, text: str) -> None:
         """Show ``text`` after the counts (e.g. the monitor's figures so far)."""
         self._bar.set_postfix_str(text, refresh=False)
+
+    def write(self, text: str) -> None:
+        """Print one line of results on stdout above the bar (the bar is redrawn below it)."""
+        self._bar.write(text, file=sys.stdout)
 
     def close(self) -> None:
         self._bar.close()

@@ -14,14 +14,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import re
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from minifab.agents.brain.config import BrainConfig
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
 from minifab.agents.planning.missions import RandomMissions, start_places
+from minifab.agents.progress import progress_bar
 from minifab.agents.runtime.realtime_capacity import realtime_bench
 from minifab.agents.targets import Target, add_check_option, exit_status, report, targets_json
 from minifab.layouts.generators import grid_toml
@@ -54,9 +58,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def bench_row(layout, count: int, seconds: float, seed: int, brain: BrainConfig | None = None) -> dict:
+def bench_row(layout, count: int, seconds: float, seed: int, brain: BrainConfig | None = None,
+              progress: Callable[[str], None] | None = None) -> dict:
     brain = brain or BrainConfig()
-    sim_config = FleetConfig(couriers=count, sim_seconds=seconds, seed=seed, audit="fast", brain=brain)
+    sim_config = FleetConfig(couriers=count, sim_seconds=seconds, seed=seed, audit="fast", brain=brain,
+                             progress=progress)
     try:
         places = start_places(layout, count, FleetSim.conflicts_of(layout), seed)
     except InputError as error:
@@ -140,26 +146,39 @@ def _run(args: argparse.Namespace, layout) -> int:
     seeds = range(args.seed, args.seed + args.seeds)
     print(f"{layout.name}: {args.sim_seconds:g} simulated s per run, seeds {seeds.start}…{seeds.stop - 1}"
           f"{', block reservation' if args.blocks else ''}")
+    # One updating line (stderr): simulated seconds of the fleet runs done, their rate and the time left.
+    bar = progress_bar(math.ceil(args.sim_seconds) * len(sizes) * len(seeds), "bench fleet", unit="sim s")
+    say = bar.write  # the result lines go above the bar
     for count in sizes:
         runs = []
         for seed in seeds:
-            row = bench_row(layout, count, args.sim_seconds, seed, brain)
+            done = bar.done
+
+            def advanced(line: str, done: int = done) -> None:
+                match = re.match(r"t=\s*([-0-9.]+)s", line)
+                if match:
+                    bar(done + min(math.ceil(args.sim_seconds), math.floor(float(match.group(1)))))
+
+            row = bench_row(layout, count, args.sim_seconds, seed, brain, progress=advanced)
+            bar(done + math.ceil(args.sim_seconds))
             rows.append(row)
             if not row["seated"]:
-                print(f"{count:3d} couriers: not seatable on this layout ({row['reason'].split(': ', 1)[-1]})")
+                say(f"{count:3d} couriers: not seatable on this layout ({row['reason'].split(': ', 1)[-1]})")
+                bar(done + math.ceil(args.sim_seconds) * (seeds.stop - seed))
                 break
             runs.append(row)
-            print(f"{count:3d} couriers, seed {seed}: {row['throughput_per_min']:8.2f} missions/min vs bound "
-                  f"{row['no_contention_per_min']:8.2f} (efficiency {row['efficiency']}), deadlocks "
-                  f"{row['deadlocks_detected']} ({row['deadlocks_resolved']} resolved), waits p50/p99 "
-                  f"{row['wait_p50_s']}/{row['wait_p99_s']} s, longest {row['longest_wait_s']} s, violations "
-                  f"{row['violations']}, wall {row['wall_seconds']} s, cache hit rate {row['cache_hit_rate']}")
+            say(f"{count:3d} couriers, seed {seed}: {row['throughput_per_min']:8.2f} missions/min vs bound "
+                f"{row['no_contention_per_min']:8.2f} (efficiency {row['efficiency']}), deadlocks "
+                f"{row['deadlocks_detected']} ({row['deadlocks_resolved']} resolved), waits p50/p99 "
+                f"{row['wait_p50_s']}/{row['wait_p99_s']} s, longest {row['longest_wait_s']} s, violations "
+                f"{row['violations']}, wall {row['wall_seconds']} s, cache hit rate {row['cache_hit_rate']}")
         if len(runs) > 1:
             mean = mean_row(runs)
             means.append(mean)
-            print(f"{count:3d} couriers, mean of {len(runs)}: {mean['throughput_per_min']:8.2f} vs "
-                  f"{mean['no_contention_per_min']:8.2f} (efficiency {mean['efficiency']}, lowest seed "
-                  f"{mean['lowest_vs_mean']} × the mean)")
+            say(f"{count:3d} couriers, mean of {len(runs)}: {mean['throughput_per_min']:8.2f} vs "
+                f"{mean['no_contention_per_min']:8.2f} (efficiency {mean['efficiency']}, lowest seed "
+                f"{mean['lowest_vs_mean']} × the mean)")
+    bar.close()
     result: dict = {"layout": str(layout.path), "blocks": args.blocks, "virtual_time": rows}
     if means:
         result["means"] = means
