@@ -107,40 +107,13 @@ def test_one_process_per_store(tmp_path) -> None:
     SqliteStore(path).close()  # free again once the holder closed it
 
 
-@pytest.fixture
-def small_tmpfs(tmp_path):
-    """A 1 MiB tmpfs (needs root and mount); skipped where it cannot be mounted."""
-    mount = tmp_path / "tmpfs"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
-def fill(folder: Path) -> None:
-    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT)
-    try:
-        with contextlib.suppress(OSError):
-            while True:
-                os.write(fd, b"\0" * 65536)
-        with contextlib.suppress(OSError):
-            while True:
-                os.write(fd, b"\0" * 512)
-    finally:
-        os.close(fd)
-
-
-def test_tmpfs_disk_full_is_a_store_failure_naming_the_file_and_so_is_reopening(small_tmpfs) -> None:
+def test_tmpfs_disk_full_is_a_store_failure_naming_the_file_and_so_is_reopening(small_tmpfs, fill_disk) -> None:
     path = small_tmpfs / "n.sqlite"
     store = SqliteStore(path)
     batch = Batch()
     batch.set_meta("incarnation", 1)
     store.apply(batch)
-    fill(small_tmpfs)
+    fill_disk(small_tmpfs)
     with pytest.raises(StoreFailure) as caught:
         for seq in range(500):
             big = Batch()

@@ -7,7 +7,6 @@ Every wait is for an output line or a snapshot condition, with a timeout; nothin
 from __future__ import annotations
 
 import contextlib
-import os
 import sqlite3
 import subprocess
 from pathlib import Path
@@ -108,31 +107,8 @@ def test_same_store_twice_the_second_process_is_refused_naming_the_holder(tmp_pa
         assert first.request("acquire a A", "granted", 10)["areas"] == ["A"]  # the first one is undisturbed
 
 
-@pytest.fixture
-def small_tmpfs(tmp_path):
-    mount = tmp_path / "tmpfs"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
-def fill(folder: Path) -> None:
-    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT)
-    try:
-        for size in (65536, 512):
-            with contextlib.suppress(OSError):
-                while True:
-                    os.write(fd, b"\0" * size)
-    finally:
-        os.close(fd)
-
-
-def test_tmpfs_disk_full_the_courier_stops_once_keeps_its_area_and_leaves_the_network(tmp_path, small_tmpfs) -> None:
+def test_tmpfs_disk_full_the_courier_stops_once_keeps_its_area_and_leaves_the_network(
+        tmp_path, small_tmpfs, fill_disk) -> None:
     db = small_tmpfs / "n00.sqlite"
     fleet = Fleet(2, areas=["A", "B"], workdir=tmp_path / "fleet")
     cmd = fleet.agents[0].child.cmd
@@ -142,7 +118,7 @@ def test_tmpfs_disk_full_the_courier_stops_once_keeps_its_area_and_leaves_the_ne
         fleet.wait_mesh(30)
         full, other = fleet.agents
         assert full.request("acquire a A", "granted", 10)["areas"] == ["A"]
-        fill(small_tmpfs)
+        fill_disk(small_tmpfs)
         mark = full.mark()
         full.send("acquire b B")  # its grant needs a commit: the disk is full
         assert full.wait("store_failed", 20, mark)["error"] == error
