@@ -6,12 +6,14 @@ from __future__ import annotations
 import json
 import queue
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 import zenoh
 
-from minifab.agents.recording import merge_recordings
+from minifab.agents.brain.actions import HOLD, BrainOutput
+from minifab.agents.recording import State, merge_recordings
 from minifab.agents.runtime.launcher import Fleet, FleetSpec
 from minifab.layouts.loader import bundled_layout
 from minifab.protocol.keys import FactoryKeys
@@ -98,10 +100,36 @@ class Telemetry:
         self.session.close()
 
 
+@dataclass
+class FakeBrain:
+    """Enough of `CourierBrain` for the control loop: commands nothing (holds still / the plant coasts), counts
+    steps."""
+
+    id: str = "C1"
+    phase: str = "idle"
+    area: str | None = "A"
+    target: str | None = None
+    station: str | None = None
+    held: set = field(default_factory=lambda: {"A"})
+    current_leg: object = None
+    controller: object = None
+    steps: int = 0
+
+    def step(self, t, x, v):
+        self.steps += 1
+        return BrainOutput(HOLD)
+
+    def on_protocol(self, t, item, occupancy=None):
+        return BrainOutput()
+
+    def state_record(self, t, x, v, mode):
+        return State(t, self.id, tuple(x), tuple(v), mode, self.area, tuple(sorted(self.held)))
+
+
 @pytest.fixture
 def rt():
     """The helpers above, for the test modules (which cannot import this conftest)."""
     import types
 
     return types.SimpleNamespace(audit=audit, records=records, wait_missions=wait_missions, Telemetry=Telemetry,
-                                 layout_path=layout_path)
+                                 layout_path=layout_path, FakeBrain=FakeBrain)

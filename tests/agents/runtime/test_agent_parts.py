@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field
 
 import pytest
 
-from minifab.agents.brain.actions import HOLD, BrainOutput
 from minifab.agents.errors import InputError
 from minifab.agents.planning.planner import RoutePlanner
 from minifab.agents.recording import State
@@ -54,32 +52,7 @@ def test_ideal_plant_is_exact_under_a_zero_order_hold():
     assert all(math.isclose(p, q, abs_tol=1e-12) for p, q in zip(a.x + a.v, b.x + b.v, strict=True))
 
 
-@dataclass
-class FakeBrain:
-    """Enough of `CourierBrain` for the loop: holds still, counts steps."""
-
-    id: str = "C1"
-    phase: str = "idle"
-    area: str | None = "A"
-    target: str | None = None
-    station: str | None = None
-    held: set = field(default_factory=lambda: {"A"})
-    current_leg: object = None
-    controller: object = None
-    steps: int = 0
-
-    def step(self, t, x, v):
-        self.steps += 1
-        return BrainOutput(HOLD)
-
-    def on_protocol(self, t, item, occupancy=None):
-        return BrainOutput()
-
-    def state_record(self, t, x, v, mode):
-        return State(t, self.id, tuple(x), tuple(v), mode, self.area, tuple(sorted(self.held)))
-
-
-def test_control_loop_posts_states_every_tenth_tick_and_counts_periods():
+def test_control_loop_posts_states_every_tenth_tick_and_counts_periods(rt):
     states: list = []
     enough = threading.Event()
 
@@ -89,7 +62,7 @@ def test_control_loop_posts_states_every_tenth_tick_and_counts_periods():
             if len(states) >= 20:
                 enough.set()
 
-    brain = FakeBrain()
+    brain = rt.FakeBrain()
     loop = ControlLoop(brain, IdealPlant((0.5, 0.5, 0.0)), lambda: 0.0, post)
     loop.start()
     assert enough.wait(30)
@@ -102,13 +75,13 @@ def test_control_loop_posts_states_every_tenth_tick_and_counts_periods():
     assert loop.physical_state().rest == (0.5, 0.5, 0.0)
 
 
-def test_drive_watchdog_brakes_inside_the_active_area():
+def test_drive_watchdog_brakes_inside_the_active_area(rt):
     layout = load_layout(bundled_layout("minifactory"))
     station = layout.stations[0]
     target = next(s for s in layout.stations if s.id != station.id)
     leg = RoutePlanner(layout).mission_plan(station.area, station.pose, target.id).legs[0]
     domain = layout.area(leg.area).domain
-    brain = FakeBrain(phase="travel", area=leg.area, current_leg=leg)
+    brain = rt.FakeBrain(phase="travel", area=leg.area, current_leg=leg)
     x0 = station.pose
     toward = [g - p for g, p in zip(leg.goal[:2], x0[:2], strict=True)]
     norm = math.hypot(*toward) or 1.0

@@ -7,41 +7,14 @@ from __future__ import annotations
 import random
 import threading
 import time
-from dataclasses import dataclass, field
 
 import pytest
 
-from minifab.agents.brain.actions import HOLD, BrainOutput
 from minifab.agents.recording import RunClock, State
 from minifab.agents.runtime.control_loop import STATE_EVERY, ControlLoop, IdealPlant
 
 DT = 1e-3
 GRID = STATE_EVERY * DT
-
-
-@dataclass
-class StillBrain:
-    """Enough of `CourierBrain` for the loop: commands nothing (the plant coasts), counts steps."""
-
-    id: str = "C1"
-    phase: str = "idle"
-    area: str | None = "A"
-    target: str | None = None
-    station: str | None = None
-    held: set = field(default_factory=lambda: {"A"})
-    current_leg: object = None
-    controller: object = None
-    steps: int = 0
-
-    def step(self, t, x, v):
-        self.steps += 1
-        return BrainOutput(HOLD)
-
-    def on_protocol(self, t, item, occupancy=None):
-        return BrainOutput()
-
-    def state_record(self, t, x, v, mode):
-        return State(t, self.id, tuple(x), tuple(v), mode, self.area, tuple(sorted(self.held)))
 
 
 class LateTicks:
@@ -58,7 +31,7 @@ class LateTicks:
 
 
 @pytest.mark.parametrize("seed", [1, 2])
-def test_states_keep_the_10ms_grid_when_every_tick_is_late(seed):
+def test_states_keep_the_10ms_grid_when_every_tick_is_late(seed, rt):
     states: list[State] = []
     enough = threading.Event()
 
@@ -70,7 +43,7 @@ def test_states_keep_the_10ms_grid_when_every_tick_is_late(seed):
 
     x0, v0 = (0.5, 0.4, 0.0), (0.02, -0.01, 0.001)
     plant = IdealPlant(x0, v0)
-    loop = ControlLoop(StillBrain(), plant, RunClock(time.time() - 12.3456).now, post, dt=DT, faults=LateTicks(seed))
+    loop = ControlLoop(rt.FakeBrain(), plant, RunClock(time.time() - 12.3456).now, post, dt=DT, faults=LateTicks(seed))
     loop.start()
     assert enough.wait(60)
     loop.stop()
