@@ -8,7 +8,6 @@ import argparse
 from minifab.agents.options import add_cache_options, cache_settings
 from minifab.layouts.cache import load_layout_cached
 from minifab.layouts.loader import load_layout, resolve_layout
-from minifab.layouts.validation import read_toml_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,7 +41,6 @@ def run_check(args: argparse.Namespace) -> int:
     from minifab.layouts.plant import PlantCertificationError
 
     path = resolve_layout(args.file)
-    read_toml_file(path, "layout")  # any bytes: a LayoutError naming the file and the rule, before the cache reads it
     cache = cache_settings(args).open()
     loaded = load_layout_cached(path, cache=cache)
     layout = loaded.value
