@@ -7,7 +7,8 @@ Its batched simulator is `minifab.control.batch_sim`.
 `StopController`; its command vectorised), join Φ_J (22)–(31), velocity Φ_V (11) with the exact σ, the final
 saturation guard, and the monotone mode sequence s → j → vw/v. Every branch is evaluated for all couriers and
 selected with masks. Couriers may share one certificate (fast path: plain matrix products) or each have its own
-(faces padded to a common count).
+(faces padded to a common count). The feed-forward Dv̂ ẋ is the diagonal times ẋ for separable fields and
+`jacobian_product` for the direct field (`feedforward_t`).
 """
 
 from __future__ import annotations
@@ -142,6 +143,7 @@ class BatchController:
                 self.c[:N, m] = cert.domain.offsets
                 self.acc[:N, m] = 1.0 / np.max(cert.domain.normals @ cert.params.envelope.q.T, axis=1)
             self.groups = self._field_groups(certs)
+        self.separable = all(f.separable for f, _ in self.groups)
         self._stoppers: list | None = None
         self.stop_kind = np.zeros(M, dtype=np.int8)  # 0 straight, 1 axes
         self.stop_accel = np.zeros((3, M))
@@ -224,8 +226,9 @@ class BatchController:
         """
         return self._dot(self.L, x) - self.c
 
-    def field_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """v̂(x) and the diagonal of Dv̂(x), (3, M) each.
+    def field_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """v̂(x) and the diagonal of Dv̂(x), (3, M) each (the diagonal is None, or NaN columns, for a non-separable
+        field: see `feedforward_t`).
 
         Parameters
         ----------
@@ -241,12 +244,38 @@ class BatchController:
         """
         if len(self.groups) == 1:
             f = self.groups[0][0]
-            return f.velocity(x.T).T, f.slope(x.T).T
+            return f.velocity(x.T).T, (f.slope(x.T).T if f.separable else None)
         vh, dv = np.empty_like(x), np.empty_like(x)
         for f, idx in self.groups:
             vh[:, idx] = f.velocity(x[:, idx].T).T
-            dv[:, idx] = f.slope(x[:, idx].T).T
+            dv[:, idx] = f.slope(x[:, idx].T).T if f.separable else np.nan
         return vh, dv
+
+    def feedforward_t(self, x: np.ndarray, v: np.ndarray, dv: np.ndarray | None) -> np.ndarray:
+        """Dv̂(x) ẋ, (3, M): the diagonal `dv` times ẋ for separable fields, `jacobian_product` for the others.
+
+        Parameters
+        ----------
+        x : ndarray, shape (3, M)
+            The couriers' positions, one row per axis.
+        v : ndarray, shape (3, M)
+            The couriers' velocities, one row per axis.
+        dv : ndarray or None
+            The diagonal of Dv̂ from `field_t` (None or NaN columns for non-separable fields).
+
+        Returns
+        -------
+        ndarray, shape (3, M)
+            Dv̂(x) ẋ per courier.
+        """
+        if len(self.groups) == 1:
+            f = self.groups[0][0]
+            return dv * v if f.separable else f.jacobian_product(x.T, v.T).T
+        out = dv * v
+        for f, idx in self.groups:
+            if not f.separable:
+                out[:, idx] = f.jacobian_product(x[:, idx].T, v[:, idx].T).T
+        return out
 
     def _deltas(self, v: np.ndarray, betas: np.ndarray) -> np.ndarray:
         """δ_i of (25), (N, M): 0 for faces not approached, ∞ for a face approached at β ≤ 0."""
@@ -313,7 +342,8 @@ class BatchController:
         return self.betas_t(np.asarray(x, dtype=float).T).T
 
     def classify(self, x, v) -> np.ndarray:
-        """The highest domain holding each state: V, VW, JOIN, STOP or NONE (unsavable), as `HybridController`.
+        """The controller `step` activates per state: V, VW, JOIN (only where join accepts), STOP or NONE
+        (unsavable), as `HybridController.classify`.
 
         Parameters
         ----------
@@ -333,7 +363,8 @@ class BatchController:
         vh, _ = self.field_t(xt)
         zeta, w, _ = self._decompose(vh, vt)
         code, basic = self._codes(vt, betas, vh, zeta, w)
-        join = basic & (np.sum(self._deltas(vt, betas), axis=0) < 1.0)
+        sigma_a = np.sum(self._deltas(vt, betas), axis=0)
+        join = self._join_accepts(basic & (sigma_a < 1.0), self.last_vnorm2, sigma_a)  # as at activation
         out = np.where(code != NONE, code, np.where(join, JOIN, NONE)).astype(np.int8)
         for m in np.flatnonzero(out == NONE):
             if self._stopper(int(m)).plan(x[m], v[m]) is not None:
@@ -404,7 +435,7 @@ class BatchController:
         deciding = mode <= JOIN  # None, s or j: re-check the domains
         to_velocity = ~deciding | (code != NONE)
         accepts = self._join_accepts(in_join, self.last_vnorm2, sigma_a)
-        stopping = np.where(mode == NONE, ~in_join, (mode == STOP) & ~accepts)
+        stopping = (mode != JOIN) & ~accepts  # at activation as from Φ_S (`HybridController.step`)
         to_stop = deciding & (code == NONE) & stopping
         to_join = deciding & (code == NONE) & ~to_stop
         fresh = to_stop & (mode == NONE)
@@ -415,7 +446,10 @@ class BatchController:
         d = v - vh
         in_nv = 0.5 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < self.eps_v
         zc = np.clip(zeta, 0.0, 1.0)
-        f = zc * dv * v
+        if self.separable:
+            f = zc * dv * v  # the scalar controller's (ζ_c ∂v̂_j/∂x_j) ẋ_j, bit for bit
+        else:
+            f = zc * self.feedforward_t(x, v, dv)
         qd = self._dot(self.Q, d)
         qf = self._dot(self.Q, f)
         with np.errstate(divide="ignore", invalid="ignore"):

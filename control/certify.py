@@ -16,9 +16,13 @@ face and the point found. What it establishes (docs/control.md derives each boun
 - λ_w, a lower bound on the decay rate of ‖w‖ under Φ_V (Prop. 1), so that ∫‖w‖dt ≤ ‖w₀‖/λ_w ≤ b.
 - ρ + 2 √(max V) · max(ε_w, r_v) ≤ 1, so (3) holds on all of 𝒩_v ∪ 𝒩_w.
 
-`field = "fast"` certifies the first rung of the fast field's ladder (`minifab.control.fast_ladder`) on which (21)
-holds on a slab ≥ b₀/8, checked with the rigorous monotone bound of `minifab.control.inward`; its last rung, the
-linear field, satisfies (21) on every convex area, so the fast field certifies wherever the paper's does.
+`field = "fast"` certifies the better (by `figure_of_merit`) of two candidates: the direct field
+(`minifab.control.direct_field`, a braking curve along the straight line to the goal, whose bounds
+`minifab.control.direct_bounds` gives exactly: D ≥ sup ‖Dv̂‖₂ replaces the per-axis slopes, and λ_w is divided by
+its clearance factor), and the first rung of the separable ladder (`minifab.control.fast_ladder`) on which (21)
+holds on a slab ≥ b₀/8, checked with the rigorous monotone bound of `minifab.control.inward`. Both the direct field
+and the ladder's last rung, the linear field, satisfy (21) on every convex area, so the fast field certifies
+wherever the paper's does.
 `field = "auto"` certifies both families and keeps the one with the smaller `figure_of_merit`; the certificate
 records the family chosen (`params.field`, `as_dict()["field"]`), the request and the rung (`design`).
 """
@@ -30,6 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minifab.control.direct_bounds import SPEED_MARGIN as DIRECT_SPEED_MARGIN
+from minifab.control.direct_bounds import design_direct, direct_bounds
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError
 from minifab.control.fast_ladder import fast_rungs, figure_of_merit, linear_field
@@ -39,7 +45,7 @@ from minifab.control.params import DEFAULT_PARAMS, ControllerParams
 
 __all__ = [
     "EDGE_SAMPLES", "FEEDFORWARD_SHARE", "RUNG_EDGE_SAMPLES", "RUNG_SLAB_HALVINGS", "SLAB_SAMPLES", "SPEED_MARGIN",
-    "Certificate", "Check", "certify",
+    "Certificate", "Check", "certify", "direct_rung",
 ]
 
 #: sup_𝒫 ‖v̂‖_V after scaling V*: the field's top speed as a fraction of the velocity limit (3).
@@ -203,7 +209,7 @@ class Certificate:
 
 
 def certify(
-    domain: ConvexDomain, goal, params: ControllerParams = DEFAULT_PARAMS, *, speed_margin: float = SPEED_MARGIN
+    domain: ConvexDomain, goal, params: ControllerParams = DEFAULT_PARAMS, *, speed_margin: float | None = None
 ) -> Certificate:
     """Certify `domain` and `goal` for the hybrid controller with `params`; raise CertificationError if impossible.
 
@@ -215,8 +221,9 @@ def certify(
         The goal x* = (x, y, θ), strictly inside 𝒫.
     params : ControllerParams, optional
         The controller parameters (Table 1 defaults).
-    speed_margin : float, optional
-        ρ: the bound on sup_𝒫 ‖v̂‖_V that V* is scaled to meet (3).
+    speed_margin : float or None, optional
+        ρ: the bound on sup_𝒫 ‖v̂‖_V that V* is scaled to meet (3). None: `SPEED_MARGIN`, and for the direct field
+        `minifab.control.direct_bounds.SPEED_MARGIN` (its ε_w and r_v are small enough for (3) on 𝒩_v ∪ 𝒩_w).
 
     Returns
     -------
@@ -230,6 +237,8 @@ def certify(
     """
     if params.field == "auto":
         return _certify_auto(domain, goal, params, speed_margin)
+    direct_margin = DIRECT_SPEED_MARGIN if speed_margin is None else speed_margin
+    speed_margin = SPEED_MARGIN if speed_margin is None else speed_margin
     goal = tuple(float(g) for g in goal)
     if len(goal) != 3 or not all(math.isfinite(g) for g in goal):
         raise CertificationError("goal", f"goal must be 3 finite numbers (x, y, θ), got {goal!r}")
@@ -270,9 +279,12 @@ def certify(
         design = "eq. (9)"
     elif params.field == "fast":  # the first rung of the ladder on which (21) holds (control/fast_ladder.py)
         scale, field, speed, speed_point, inward, design = _fast_ladder(
-            domain, goal, params, V, speed_margin, field, speed, speed_point
+            domain, goal, params, V, speed_margin, field, speed, speed_point, direct_margin
         )
-        vstar = field.vstar
+        if not field.separable:
+            speed_margin = direct_margin
+        # the direct field's top speed per axis: sup ‖v̂‖_V / √V_j (along axis j)
+        vstar = field.vstar if field.separable else tuple(float(speed / math.sqrt(c)) for c in V)
     else:  # nonlinear in the cruise speeds: bisect the largest scale whose sup meets the margin
         scale, field, speed, speed_point = _fit_speed(domain, field, V, speed_margin, speed, speed_point)
         vstar = field.vstar
@@ -280,8 +292,9 @@ def certify(
     checks.append(Check("(3) field speed sup ‖v̂‖_V", speed <= speed_margin + 1e-12, speed, speed_margin, None,
                         speed_point))
 
-    D = np.asarray(field.max_abs_slope())
-    u1, u1_point = _sup_feedforward(domain, field, q)
+    D = np.asarray(field.max_abs_slope())  # the direct field: (D, D, D) with D ≥ sup ‖Dv̂‖₂
+    direct = None if getattr(field, "separable", True) else direct_bounds(domain, field, params)
+    u1, u1_point = (direct.feedforward, direct.speed_point) if direct else _sup_feedforward(domain, field, q)
     checks.append(Check("footnote 1: sup Υ(Dv̂ v̂) on 𝒱", u1 < 1.0, u1, 1.0, None, u1_point))
     if u1 >= 1.0:
         raise CertificationError(
@@ -290,16 +303,23 @@ def certify(
         )
 
     k = params.k
-    checks.append(Check("k > 2 max|∂v̂/∂x| (𝒩_v invariant)", k > 2 * D.max(), float(2 * D.max()), k))
-    if not k > 2 * D.max():
-        raise CertificationError(
-            "N_v invariance", f"gain k = {k:g} must exceed 2·max|∂v̂_j/∂x_j| = {2 * D.max():.4g} (raise k or α)"
-        )
+    if direct is None:
+        checks.append(Check("k > 2 max|∂v̂/∂x| (𝒩_v invariant)", k > 2 * D.max(), float(2 * D.max()), k))
+        if not k > 2 * D.max():
+            raise CertificationError(
+                "N_v invariance", f"gain k = {k:g} must exceed 2·max|∂v̂_j/∂x_j| = {2 * D.max():.4g} (raise k or α)"
+            )
+    else:  # v̂ is an eigenvector of Dv̂ (eigenvalue −φ′ ≤ 0): k > Λ suffices (docs/control.md, "The direct field")
+        dissipation = field.max_dissipation()
+        checks.append(Check("k > sup λ_max(−sym Dv̂) (𝒩_v invariant)", k > dissipation, dissipation, k))
+        if not k > dissipation:
+            raise CertificationError("N_v invariance", f"gain k = {k:g} must exceed Λ = {dissipation:.4g}")
 
     qmax = float(params.envelope.dual_norms().max())
     B = float(np.max(np.linalg.norm(q * D, axis=1)))
     BV = float(np.max(np.linalg.norm(q * (k + D), axis=1)))
-    vh_max = _sup_euclidean_speed(domain, field)
+    vh_max = direct.euclidean_speed if direct else _sup_euclidean_speed(domain, field)
+    clearance_factor = direct.clearance_factor if direct else 1.0
     speed_cap = (1.0 - speed_margin) / (2.0 * math.sqrt(V.max()))
 
     slab, slab_check = _largest_inward_slab(domain, field, goal) if inward is None else inward
@@ -314,8 +334,8 @@ def certify(
     eps_w = min(FEEDFORWARD_SHARE * (1.0 - u1) / B, speed_cap)
     r_v = min((1.0 - u1) / BV, speed_cap)
 
-    def rate(ew: float) -> float:
-        return min(k, (1.0 - (u1 + ew * B)) / (qmax * (vh_max + ew)))
+    def rate(ew: float) -> float:  # λ_w, divided by the direct field's clearance factor (docs/control.md)
+        return min(k, (1.0 - (u1 + ew * B)) / (qmax * (vh_max + ew))) / clearance_factor
 
     # ∫‖w‖ ≤ ‖w₀‖/λ_w must fit in the slab: shrink ε_w (and r_v) until it does.
     while max(eps_w, r_v) > rate(eps_w) * slab:
@@ -517,8 +537,20 @@ def _fast_inward_slab(domain: ConvexDomain, field, goal, halvings: int = 12) -> 
 
 
 def _fast_ladder(domain: ConvexDomain, goal, params: ControllerParams, V: np.ndarray, margin: float, designed,
-                 speed: float, point):
-    """The first rung of the fast field's ladder (control/fast_ladder.py) whose (21) holds on a slab, fitted to (3).
+                 speed: float, point, direct_margin: float):
+    """The fast family's rung: the direct field (`direct_rung`) or the separable ladder's rung
+    (`_separable_ladder`), whichever has the smaller `figure_of_merit` (the direct field on a tie)."""
+    separable = _separable_ladder(domain, goal, params, V, margin, designed, speed, point)
+    direct = direct_rung(domain, goal, params, direct_margin)
+    if direct is None:
+        return separable
+    merits = [figure_of_merit(rung[1], domain, params) for rung in (direct, separable)]
+    return direct if merits[0] <= merits[1] else separable
+
+
+def _separable_ladder(domain: ConvexDomain, goal, params: ControllerParams, V: np.ndarray, margin: float, designed,
+                      speed: float, point):
+    """The first rung of the separable ladder (control/fast_ladder.py) whose (21) holds on a slab, fitted to (3).
 
     The designed field keeps its full-precision speed fit (its certificates are unchanged where it certified); every
     other rung takes the scale of its allocation's base (fitted on `RUNG_EDGE_SAMPLES` per edge, an upper bound for
@@ -553,7 +585,37 @@ def _fast_ladder(domain: ConvexDomain, goal, params: ControllerParams, V: np.nda
     return 1.0, field, s, p, _fast_inward_slab(domain, field, goal), "linear"
 
 
-def _certify_auto(domain: ConvexDomain, goal, params: ControllerParams, speed_margin: float) -> Certificate:
+def direct_rung(domain: ConvexDomain, goal, params: ControllerParams, margin: float):
+    """The fast family's first rung, the direct field (control/direct_field.py), as `_fast_ladder` returns a rung:
+    (scale 1, field, sup ‖v̂‖_V, its vertex, (slab, (21) check), "direct"); None if (21) failed (it holds on every
+    convex area by construction, so None means a goal outside the area, which `certify` refuses before).
+
+    Parameters
+    ----------
+    domain : ConvexDomain
+        The area 𝒫.
+    goal : sequence of 3 float
+        The goal x*, strictly inside 𝒫.
+    params : ControllerParams
+        The controller parameters.
+    margin : float
+        ρ of (3).
+
+    Returns
+    -------
+    tuple or None
+        The rung, or None.
+    """
+    field = design_direct(goal, params, domain, margin)
+    bounds = direct_bounds(domain, field, params)
+    if not bounds.inward > 0.0:
+        return None
+    check = Check("(21) v̂ points inward on every face and its slab", True, bounds.inward, 0.0, bounds.inward_face,
+                  bounds.speed_point)
+    return 1.0, field, bounds.speed, bounds.speed_point, (bounds.slab, check), "direct"
+
+
+def _certify_auto(domain: ConvexDomain, goal, params: ControllerParams, speed_margin: float | None) -> Certificate:
     """`field = "auto"`: certify every family, keep the one with the smallest `figure_of_merit` (the paper's field
     only if strictly faster), and record that "auto" was asked for."""
     import dataclasses

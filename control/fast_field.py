@@ -65,6 +65,7 @@ class FastField:
     gain: tuple[float, float, float]
 
     name = "fast"
+    separable = True  # v̂_j depends on e_j alone: Dv̂ is diagonal
 
     def __post_init__(self) -> None:
         for label, triple in (("vstar", self.vstar), ("accel", self.accel), ("gain", self.gain)):

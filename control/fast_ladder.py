@@ -128,8 +128,8 @@ def figure_of_merit(field, domain, params, starts=None) -> float:
 
     Parameters
     ----------
-    field : PaperField or FastField
-        A separable field (`velocity`, `goal`).
+    field : PaperField or FastField or DirectField
+        A separable field (`velocity`, `goal`), or the direct field (`minifab.control.direct_bounds.direct_merit`).
     domain : ConvexDomain
         The area 𝒫.
     params : ControllerParams
@@ -143,6 +143,10 @@ def figure_of_merit(field, domain, params, starts=None) -> float:
         exp(mean log(estimate / lower bound)).
     """
     starts = rest_starts(domain, field.goal) if starts is None else np.asarray(starts, dtype=float)
+    if not getattr(field, "separable", True):  # the direct field: the same estimate along its straight rays
+        from minifab.control.direct_bounds import direct_merit
+
+        return direct_merit(field, starts, _bounds(starts, params), params, SETTLE_TOLERANCES)
     return _merit(field, np.abs(starts), _bounds(starts, params), params, extent(domain, field.goal))
 
 

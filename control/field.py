@@ -40,6 +40,7 @@ class PaperField:
     vstar: tuple[float, float, float]
 
     name = "paper"
+    separable = True  # v̂_j depends on e_j alone: Dv̂ is diagonal
 
     # --- distance function (eq. 9) -------------------------------------------------------------------------
     def gamma(self, x) -> float:

@@ -1,11 +1,12 @@
 """The hybrid controller of §3: join Φ_J (22)–(31) then velocity Φ_V (11), sequenced monotonically.
 
 Modes: ``s`` (stop Φ_S, `minifab.control.stop`), ``j`` (join), ``vw`` (Φ_V with the state in 𝒩_w but not 𝒩_v),
-``v`` (Φ_V in 𝒩_v). Activation follows the state's membership in each controller's domain, highest first; a
-controller, once active, is never left for a lower one (no backwards transitions): s → j → v. Φ_S runs only from
-states outside the join and velocity domains; its plan (docs/control-stop.md) is fixed at activation, and every
-stop step hands over to Φ_V as soon as the state enters its domain, and to Φ_J once the state is in the join domain
-with the stop all but over or no face pressing (`join_accepts`).
+``v`` (Φ_V in 𝒩_v). Activation takes Φ_V if the state is in its domain, else Φ_J if `join_accepts` (the join domain
+with the stop all but over or no face pressing: Σδ < 1 alone is not invariant under Φ_J beside an acute corner),
+else Φ_S if a stop plan exists (docs/control-stop.md), else the start is unsavable (`StartError`); `classify` and
+`in_domain` (the chaining hand-over test) say the same. A controller, once active, is never left for a lower one
+(no backwards transitions): s → j → v. Φ_S's plan is fixed at activation, and every stop step hands over to Φ_V as
+soon as the state enters its domain, and to Φ_J once `join_accepts`.
 
 Interpretations (docs/control.md): ζ = v̂ᵀẋ/v̂ᵀv̂ and w = ẋ − ζv̂ with ζ := 0, w := ẋ where v̂ᵀv̂ ≤ `ZERO_FIELD`
 (at the goal); the feed-forward of (11) uses ζ clipped to [0, 1] (on 𝒩_w and 𝒱 this is ζ itself); Φ_V's domain
@@ -13,7 +14,9 @@ adds the clearance condition min_i β_i(x) ≥ ‖w‖/λ_w certified in `minifa
 in (0, 1] with Υ(u) ≤ 1, solved exactly from the 12 linear faces. A final saturation u ← u/Υ(u) guards (2) and is
 counted, never expected.
 
-The hot path uses plain floats on 3-tuples: a control step costs a few microseconds in CPython.
+The hot path uses plain floats on 3-tuples: a control step costs a few microseconds in CPython. A separable field
+gives per-axis (v̂_j, ∂v̂_j/∂x_j) (`axis_pair`); a non-separable one (`separable = False`, the direct field of
+`minifab.control.direct_field`) gives v̂ and the full product Dv̂ ẋ (`flow`) for the feed-forward of (11).
 """
 
 from __future__ import annotations
@@ -113,8 +116,11 @@ class HybridController:
         # A centrally symmetric envelope (Table 1's is): Υ(u) = max over one face of each pair ±q of |q·u|, exact
         # in floating point (negating q negates every product and the sum).
         self._half_faces = symmetric_half(self.faces)
-        self._pair = getattr(field, "axis_pair", None) or (lambda j, e, v=field.axis_velocity, s=field.axis_slope:
-                                                            (v(j, e), s(j, e)))
+        # A separable field gives per-axis (v̂_j, ∂v̂_j/∂x_j); a non-separable one (the direct field) v̂ and Dv̂ ẋ.
+        self.separable = getattr(field, "separable", True)
+        if self.separable:
+            self._pair = getattr(field, "axis_pair", None) or (
+                lambda j, e, v=field.axis_velocity, s=field.axis_slope: (v(j, e), s(j, e)))
         self.normals = [tuple(map(float, n)) for n in c.domain.normals]
         self.offsets = [float(o) for o in c.domain.offsets]
         upsilon = self.upsilon
@@ -179,6 +185,9 @@ class HybridController:
 
     # --- field decomposition --------------------------------------------------------------------------------
     def _field(self, x):
+        """(v̂(x), diagonal of Dv̂(x)); the diagonal is None for a non-separable field."""
+        if not self.separable:
+            return self.field.point_velocity(x), None
         g = self.goal
         pair = self._pair
         v0, s0 = pair(0, x[0] - g[0])
@@ -298,8 +307,8 @@ class HybridController:
         return self.delta_sum(x, v, betas) < 1.0
 
     def join_accepts(self, x, v, betas) -> bool:
-        """Whether Φ_S hands over to Φ_J: the join domain, once the stop is all but over (‖ẋ‖_V ≤ `HANDOVER_SPEED`)
-        or no face is pressing (Σδ ≤ `HANDOVER_DELTA`).
+        """Whether Φ_J may take over (from Φ_S, or at activation): the join domain, once the stop is all but over
+        (‖ẋ‖_V ≤ `HANDOVER_SPEED`) or no face is pressing (Σδ ≤ `HANDOVER_DELTA`).
 
         Φ_J's avoidance (25) brakes toward each face exactly enough to stop *on* it, so from a state whose stop is
         tight, or beside an acute corner (where Σδ < 1 is not invariant under Φ_J), it can run into the face under
@@ -341,7 +350,7 @@ class HybridController:
         return self.stopper.plan(x, v) is not None
 
     def classify(self, x, v) -> str | None:
-        """The highest controller whose domain holds the state: 'v', 'vw', 'j', 's' or None (unsavable).
+        """The controller `step` activates at the state: 'v', 'vw', 'j' (only where `join_accepts`), 's' or None.
 
         Parameters
         ----------
@@ -359,7 +368,7 @@ class HybridController:
         code = self.velocity_domain_code(x, v, betas)
         if code is not None:
             return code
-        if self.in_join_domain(x, v, betas):
+        if self.join_accepts(x, v, betas):
             return "j"
         return "s" if self.in_stop_domain(x, v) else None
 
@@ -411,10 +420,9 @@ class HybridController:
             betas = self.betas(x)
             code = self.velocity_domain_code(x, v, betas)
             if code is None:
-                if mode is None:
-                    stopping = not self.in_join_domain(x, v, betas)
-                else:
-                    stopping = mode == "s" and not self.join_accepts(x, v, betas)
+                # at activation as from Φ_S: Φ_J only where `join_accepts` (Σδ < 1 alone is not invariant beside
+                # an acute corner), else Φ_S's proven stop
+                stopping = mode != "j" and not self.join_accepts(x, v, betas)
                 if stopping:
                     if mode is None:
                         self.stop_plan = self.stopper.plan(x, v)
@@ -444,12 +452,18 @@ class HybridController:
 
     def _velocity(self, x, v) -> ControlOutput:
         """Φ_V, eq. (11): u = −kσ(ẋ − v̂) + ζ Dv̂ ẋ, σ = the largest value in (0, 1] with Υ(u) ≤ 1."""
-        vh, dv = self._field(x)
+        if self.separable:
+            vh, dv = self._field(x)
+        else:
+            vh, jv = self.field.flow(x, v)
         zeta, _, _ = self._decompose(vh, v)
         d = (v[0] - vh[0], v[1] - vh[1], v[2] - vh[2])
         in_nv = 0.5 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < self.eps_v
         zc = 0.0 if zeta < 0.0 else (1.0 if zeta > 1.0 else zeta)
-        f = (zc * dv[0] * v[0], zc * dv[1] * v[1], zc * dv[2] * v[2])
+        if self.separable:
+            f = (zc * dv[0] * v[0], zc * dv[1] * v[1], zc * dv[2] * v[2])
+        else:
+            f = (zc * jv[0], zc * jv[1], zc * jv[2])
         k = self.k
         sigma = 1.0
         half = self._half_faces

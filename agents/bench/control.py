@@ -57,7 +57,7 @@ def single_courier_us_per_step(steps: int, repeat: int, seed: int = 0) -> dict:
     for code, (x, v) in {"j": ([0.05, 0.05, 0.0], [0.4, 0.3, 0.0]), "v": ([0.05, 0.03, 0.0], None)}.items():
         if v is None:
             v = [float(c) for c in certificate.field.velocity(x)]
-        mode = None if code == "j" else "v"
+        mode = code  # forced: from mode None this state would start in Φ_S (activation uses `join_accepts`)
         t0 = time.perf_counter()
         for _ in range(steps):
             controller.mode = mode

@@ -70,9 +70,10 @@ def test_batch_matches_hybrid_controller_step_by_step_on_random_areas_and_states
 
 
 def test_batch_matches_through_stop_join_and_velocity_modes():
-    """The issue's example (Σδ ≈ 1.5, savable) runs s first; mixed with join starts, over a whole run."""
-    x = [[0.091, 0.091, 0.0], [0.05, 0.06, 0.01], [-0.08, 0.05, -0.015], [0.0, 0.0, 0.0]]
-    v = [[0.7, 0.7, 0.0], [0.3, 0.5, -0.1], [-0.5, 0.1, -0.2], [0.0, 0.0, 0.0]]
+    """The issue's example (Σδ ≈ 1.5, savable) runs s first; mixed with a join start (Σδ ≤ HANDOVER_DELTA, moving
+    away from the goal), a start pressing a face (Φ_S at activation too) and one at rest, over a whole run."""
+    x = [[0.091, 0.091, 0.0], [-0.02, 0.03, 0.0], [-0.08, 0.05, -0.015], [0.0, 0.0, 0.0]]
+    v = [[0.7, 0.7, 0.0], [-0.2, 0.05, 0.0], [-0.5, 0.1, -0.2], [0.0, 0.0, 0.0]]
     codes = BatchController(BOX_CERT, 4).classify(x, v)
     assert codes[0] == STOP and codes[1] == JOIN
     worst, modes = lockstep(BOX_CERT, x, v, 3000)
@@ -88,6 +89,18 @@ def test_per_courier_certificates():
     v = [[0.3, 0.5, -0.1], [0.2, -0.3, 0.1], [0.0, 0.0, 0.0], [-0.4, 0.1, 0.05]]
     worst, _ = lockstep(certs, x, v, 1500)
     assert worst <= 1e-9
+
+
+def test_per_courier_certificates_mixing_the_paper_and_the_direct_field():
+    direct = certify(BOX, (0.02, -0.01, 0.0), ControllerParams(field="fast"))
+    assert direct.design == "direct" and not direct.field.separable
+    certs = [BOX_CERT, direct, direct, BOX_CERT]
+    x = [[0.05, 0.06, 0.01], [0.09, -0.08, 0.01], [-0.05, 0.02, 0.0], [0.03, -0.02, -0.01]]
+    v = [[0.3, 0.5, -0.1], [0.2, -0.3, 0.1], [0.6, 0.0, 0.0], [-0.4, 0.1, 0.05]]
+    worst, modes = lockstep(certs, x, v, 1500)
+    assert worst <= 1e-9 and "v" in modes
+    shared, _ = lockstep(direct, x[1:3], v[1:3], 1500)  # one shared direct certificate
+    assert shared <= 1e-9
 
 
 def test_classify_matches_and_unsavable_starts_are_refused():
@@ -131,7 +144,7 @@ def test_fast_field_if_available():
         pytest.skip("the fast field is not available")
     x, v, _ = sample_savable_starts(BatchController(cert, 1), 20, np.random.default_rng(1))
     worst, _ = lockstep(cert, x, v, 600)
-    assert worst <= 1e-9
+    assert worst <= 1e-9 and cert.design == "direct"  # the fast family's non-separable field, batched
 
 
 SCENARIO = """

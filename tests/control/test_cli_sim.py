@@ -33,8 +33,8 @@ def test_sim_json_contract(tmp_path, capsys):
     for key in ("modes", "switches", "settled_at", "max_upsilon", "max_velocity_norm", "min_boundary_margin",
                 "final", "certificate"):
         assert key in report
-    assert report["modes"] == ["j", "vw", "v"]
-    assert report["switches"][0] == [0.0, "j"]
+    assert report["modes"] == ["s", "j", "vw", "v"]  # Σδ > HANDOVER_DELTA at the start: Φ_S first (join_accepts)
+    assert report["switches"][0] == [0.0, "s"]
     assert report["settled_at"] is not None and report["settled_at"] < 0.8
     assert report["max_upsilon"] <= 1.0 + 1e-9
     assert report["max_velocity_norm"] < 1.0

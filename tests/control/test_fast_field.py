@@ -8,6 +8,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+import minifab.control.certify as certify_module
 from minifab.agents.bench.motion import SUITE, run_suite
 from minifab.control.bounds import axis_minimum_time, lower_bound
 from minifab.control.certify import certify
@@ -27,7 +28,10 @@ RANK = {"s": 0, "j": 1, "vw": 2, "v": 3}
 
 @pytest.fixture(scope="module")
 def fast_certificate():
-    return certify(BOX, GOAL, FAST)
+    """The separable fast field on the box (the fast family's direct field is tested in test_direct_field.py)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(certify_module, "direct_rung", lambda *args: None)
+        return certify(BOX, GOAL, FAST)
 
 
 def test_every_certificate_check_passes_and_k_exceeds_twice_the_slope(fast_certificate):
@@ -149,4 +153,4 @@ def test_fast_field_at_one_kilohertz(fast_certificate):
 def test_fast_params_round_trip():
     p = dataclasses.replace(FAST, vstar=(0.8, 0.8, 0.2))
     c = certify(BOX, GOAL, p)
-    assert max(c.field.vstar[j] / p.vstar[j] for j in range(3)) <= 1.0 + 1e-12  # V* acts as a cap
+    assert max(c.vstar[j] / p.vstar[j] for j in range(3)) <= 1.0 + 1e-12  # V* acts as a cap

@@ -8,8 +8,10 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
+import minifab.control.certify as certify_module
 from minifab.agents.bench.motion import AREAS, EXTENDED_SUITE, SUITE, run_extended, targets
 from minifab.control.certify import certify
+from minifab.control.direct_field import DirectField
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError, DomainError
 from minifab.control.fast_field import FastField
@@ -74,6 +76,12 @@ def triangles_centred(draw):
     return domain, (centre.x, centre.y, draw(st.floats(-0.5, 0.5)) * half)
 
 
+@pytest.fixture
+def separable_only(monkeypatch):
+    """The fast family without its direct field: the separable ladder alone."""
+    monkeypatch.setattr(certify_module, "direct_rung", lambda *args: None)
+
+
 def certifies(domain, goal, params):
     try:
         return certify(domain, goal, params)
@@ -86,8 +94,12 @@ def check_fast(domain, goal):
     fast = certifies(domain, goal, FAST)
     assert fast is not None, (domain.polygon, goal)
     assert all(ch.passed for ch in fast.checks), [ch for ch in fast.checks if not ch.passed]
-    assert isinstance(fast.field, FastField) and fast.params.field == "fast"
-    assert fast.params.k > 2 * max(fast.field.max_abs_slope()) and fast.feedforward_bound < 1.0
+    assert isinstance(fast.field, (FastField, DirectField)) and fast.params.field == "fast"
+    assert fast.feedforward_bound < 1.0
+    if isinstance(fast.field, DirectField):  # v̂ is an eigenvector of Dv̂: k > Λ keeps 𝒩_v invariant
+        assert fast.design == "direct" and fast.params.k > fast.field.max_dissipation()
+    else:
+        assert fast.params.k > 2 * max(fast.field.max_abs_slope())
     event(f"fast rung: {fast.design.split(' 0')[0].split(' 1')[0].split(' 2')[0]}")
     return fast
 
@@ -106,7 +118,8 @@ def test_fast_certifies_wherever_the_paper_field_does(case):
 @settings(max_examples=16, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(areas_and_goals(), triangles_centred()))
 def test_fast_certifies_every_convex_area_and_interior_goal(case):
-    # stronger than the issue asks: the ladder ends with the linear rung, which satisfies (21) on every convex area
+    # stronger than the issue asks: the direct field and the ladder's last rung (the linear one) satisfy (21) on every
+    # convex area
     domain, goal = case
     event(f"paper field certifies: {certifies(domain, goal, PAPER) is not None}")
     check_fast(domain, goal)
@@ -151,10 +164,38 @@ def test_paper_certificate_is_bit_identical_and_labelled():
     assert c.design == "eq. (9)" and c.as_dict()["field"] == "paper" and c.as_dict()["field_requested"] == "paper"
 
 
-def test_box_keeps_the_designed_fast_field():
+def test_box_takes_the_direct_field():
+    c = certify(BOX, (0.0, 0.0, 0.0), FAST)
+    assert c.design == "direct" and c.slab == 0.002 and c.vstar_scale == 1.0
+    assert c.vstar == pytest.approx((0.98, 0.98, 0.49), rel=1e-9)  # sup ‖v̂‖_V / √V_j: one axis at a time
+    assert c.speed_bound <= 0.98 and c.speed_bound + 4 * max(c.eps_w, c.r_v) <= 1.0  # (3) on 𝒩_v ∪ 𝒩_w
+    assert figure_of_merit(c.field, BOX, FAST) < 0.9 * figure_of_merit(certify_separable(BOX, (0, 0, 0)).field, BOX,
+                                                                        FAST)
+
+
+def certify_separable(domain, goal):
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(certify_module, "direct_rung", lambda *args: None)
+        return certify(domain, goal, FAST)
+
+
+def test_box_keeps_the_designed_separable_field(separable_only):
     c = certify(BOX, (0.0, 0.0, 0.0), FAST)
     assert c.design == "design" and c.slab == 0.002
     assert c.vstar == pytest.approx((0.6472735767735218, 0.6472735767735218, 0.12945471535470435), rel=1e-9)
+
+
+def test_fast_keeps_the_candidate_with_the_smaller_merit(monkeypatch):
+    """`field = "fast"` compares the direct field with the separable ladder's rung by `figure_of_merit` (the review
+    found the ladder returning the direct field first, so the direct field was compared with itself): with the
+    direct field's merit made the worst, the separable rung is kept, as certified without the direct field."""
+    separable = certify_separable(BOX, (0.0, 0.0, 0.0))
+    merit = certify_module.figure_of_merit
+    monkeypatch.setattr(certify_module, "figure_of_merit", lambda field, domain, params: (
+        merit(field, domain, params) if getattr(field, "separable", True) else math.inf))
+    c = certify(BOX, (0.0, 0.0, 0.0), FAST)
+    assert c.design == separable.design == "design" and c.field.separable
+    assert c.vstar == separable.vstar and c.eps_v == separable.eps_v and c.slab == separable.slab
 
 
 # --- the rigorous (21) bound --------------------------------------------------------------------------------------
@@ -211,10 +252,12 @@ def test_rotated_corridor_is_refused_by_the_paper_field_and_certified_by_the_fas
     with pytest.raises(CertificationError, match=r"\(21\)"):
         certify(domain, goal, PAPER)
     c = certify(domain, goal, FAST)
-    assert all(ch.passed for ch in c.checks) and c.design.startswith("balanced, braking")
+    assert all(ch.passed for ch in c.checks) and c.design == "direct"
+    separable = certify_separable(domain, goal)
+    assert all(ch.passed for ch in separable.checks) and separable.design.startswith("balanced, braking")
 
 
-def test_linear_rung_is_exactly_linear_and_always_inward(monkeypatch):
+def test_linear_rung_is_exactly_linear_and_always_inward(monkeypatch, separable_only):
     domain, goal = rotated_corridor()
     f = linear_field(goal, FAST, domain, 0.95)
     X = np.array([[*p, t] for p in domain.polygon for t in domain.theta])
@@ -223,8 +266,6 @@ def test_linear_rung_is_exactly_linear_and_always_inward(monkeypatch):
     assert np.array_equal(f.velocity(X), -gain * (X - np.asarray(goal)))  # bit-exact: the saturation rounds to 1
     assert np.array_equal(f.slope(X), np.full(X.shape, -gain))
     # the ladder's last rung: with no other rung, certify falls back to it, and every check passes
-    import minifab.control.certify as certify_module
-
     monkeypatch.setattr(certify_module, "fast_rungs", lambda designed, domain, params: [])
     c = certify(domain, goal, FAST)
     assert c.design == "linear" and c.field == f and all(ch.passed for ch in c.checks)

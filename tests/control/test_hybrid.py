@@ -96,7 +96,8 @@ def test_classification_codes():
     vh = tuple(float(c) for c in CERT.field.velocity(x))
     assert h.classify(x, vh) == "v"
     assert h.classify(x, tuple(0.5 * c for c in vh)) == "vw"
-    assert h.classify(x, (0.3, 0.3, 0.0)) == "j"
+    assert h.classify(x, (0.05, 0.05, 0.0)) == "j"  # away from the goal, Σδ ≤ HANDOVER_DELTA: `join_accepts`
+    assert h.in_join_domain(x, (0.3, 0.3, 0.0)) and h.classify(x, (0.3, 0.3, 0.0)) == "s"  # Σδ > 0.01: Φ_S first
 
 
 @settings(max_examples=60)
@@ -105,7 +106,7 @@ def test_sequencing_never_goes_backwards(x, v):
     h = HybridController(CERT)
     if h.classify(x, v) is None:
         return
-    rank = {"j": 0, "vw": 1, "v": 2}
+    rank = {"s": -1, "j": 0, "vw": 1, "v": 2}
     xs, vs = list(x), list(v)
     dt = 1e-4
     last = -1
@@ -120,13 +121,15 @@ def test_sequencing_never_goes_backwards(x, v):
 
 
 def test_avoidance_stops_short_of_the_face():
-    """With κ > 0 the join's avoidance ends strictly inside 𝒫 (the paper's δ stops exactly on the face)."""
+    """With κ > 0 the join's avoidance ends strictly inside 𝒫 (the paper's δ stops exactly on the face). Activation
+    would run Φ_S first here (Σδ > HANDOVER_DELTA); the law itself is tested by starting in mode "j"."""
     from minifab.control.hybrid import AVOID_MARGIN
     from minifab.control.simulate import simulate
 
     h = HybridController(CERT)
     x0, v0 = (0.05, -0.06, 0.0), (0.75, 0.0, 0.0)  # heading at the x = 0.1 face, wrong way for the goal
-    assert h.classify(x0, v0) == "j"
+    assert h.in_join_domain(x0, v0) and h.classify(x0, v0) == "s"
+    h.mode = "j"
     sigma = h.delta_sum(x0, v0)
     trace = simulate(h, x0, v0, 0.3, 1e-4)
     beta0 = 0.1 - x0[0]

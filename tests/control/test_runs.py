@@ -24,28 +24,30 @@ def check_run(certificate, trace):
     assert codes == sorted(codes), trace.merged_modes()
 
 
-def test_case_a_join_then_vw_then_v():
+# The paper's Figure 3 starts are in Φ_J's domain with Σδ > HANDOVER_DELTA: activation runs Φ_S's proven stop
+# first and hands over to Φ_J at `join_accepts` (Σδ < 1 alone is not invariant beside acute corners).
+def test_case_a_stop_then_join_then_vw_then_v():
     c = certify(BOX, GOAL)
     tr = simulate(HybridController(c), *FIGURE3_RUNS["A"], 0.8, 1e-4)
-    assert tr.merged_modes() == ["j", "vw", "v"]
+    assert tr.merged_modes() == ["s", "j", "vw", "v"]
     check_run(c, tr)
     assert tr.settled_at(GOAL) is not None
 
 
-def test_case_b_join_then_v():
+def test_case_b_stop_then_v():
     c = certify(BOX, GOAL)
     tr = simulate(HybridController(c), *FIGURE3_RUNS["B"], 0.8, 1e-4)
-    assert tr.merged_modes() == ["j", "v"]
-    assert tr.sigmas[0, 2] > 0  # braking first (ζ > 1)
+    assert tr.merged_modes() == ["s", "v"]  # Φ_S brakes (ζ > 1) until the state enters 𝒩_v
     check_run(c, tr)
     assert tr.settled_at(GOAL) is not None
 
 
-def test_case_c_brakes_then_steers():
+def test_case_c_stops_then_steers():
     c = certify(BOX, GOAL)
     tr = simulate(HybridController(c), *FIGURE3_RUNS["C"], 0.8, 1e-4)
+    assert tr.merged_modes()[:2] == ["s", "j"]
     join = [i for i, m in enumerate(tr.modes) if m == "j"]
-    assert tr.sigmas[join[0], 2] > 0 and np.any(tr.sigmas[join, 3] > 0)
+    assert np.any(tr.sigmas[join, 3] > 0)  # the join steers what the stop left of w
     check_run(c, tr)
 
 

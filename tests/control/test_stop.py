@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from minifab.control.certify import certify
 from minifab.control.domain import ConvexDomain
 from minifab.control.errors import CertificationError, StartError
-from minifab.control.hybrid import AVOID_MARGIN, HybridController
+from minifab.control.hybrid import AVOID_MARGIN, HANDOVER_DELTA, HybridController
 from minifab.control.simulate import simulate, zoh_step
 from minifab.control.stop import StopController, required_deceleration, stop_distance
 
@@ -168,13 +168,21 @@ def test_random_savable_starts_outside_the_join_domain(case):
     assert trace.settled_at(goal) is not None, (trace.final_x, trace.final_v)
 
 
-def test_states_already_in_the_join_domain_are_unchanged(box_certificate):
+def test_join_domain_starts_go_to_the_join_only_where_it_accepts(box_certificate):
+    """At activation Φ_J takes a join-domain start only where `join_accepts` (as a handover from Φ_S); the others
+    stop first and hand over (s → j), never unsafely."""
     controller = HybridController(box_certificate)
-    for x0, v0 in [((0.09, 0.0, 0.0), (0.5, 0.0, 0.0)), ((0.06, 0.06, 0.0), (-0.6, -0.6, 0.0))]:
-        assert controller.classify(x0, v0) == "j"
+    for x0, v0 in [((0.05, 0.03, 0.0), (0.05, 0.05, 0.0)), ((-0.02, 0.03, 0.0), (-0.2, 0.05, 0.0))]:
+        assert controller.classify(x0, v0) == "j" and controller.delta_sum(x0, v0) <= HANDOVER_DELTA
         controller.reset()
         trace = simulate(controller, x0, v0, 0.05, 1e-4)
         assert "s" not in trace.modes
+    for x0, v0 in [((0.09, 0.0, 0.0), (0.5, 0.0, 0.0)), ((0.06, 0.06, 0.0), (-0.6, -0.6, 0.0))]:
+        assert controller.in_join_domain(x0, v0) and controller.classify(x0, v0) == "s"
+        controller.reset()
+        trace = simulate(controller, x0, v0, 0.3, 1e-4)
+        assert trace.merged_modes()[0] == "s"
+        check_run(box_certificate, trace)
 
 
 def test_acute_corner_handover_waits_until_the_join_is_safe():

@@ -66,7 +66,7 @@ def test_sim_runs_the_plant(tmp_path, capsys):
     out = tmp_path / "o.json"
     assert main(["sim", str(path), "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert report["modes"][0] == "j" and report["modes"][-1] == "v"
+    assert report["modes"][0] == "s" and report["modes"][-1] == "v"  # Σδ > HANDOVER_DELTA: Φ_S first (join_accepts)
     assert report["min_boundary_margin"] > 0
     plant = report["plant"]
     assert plant["motor_saturations"] == 0 and len(plant["pulses"]) == 3

@@ -1,4 +1,5 @@
-"""The paper field (eq. 9) and the fast braking-curve field side by side, and their settle traces."""
+"""The paper field (eq. 9) and the fast family's certified field (the direct field where it certifies,
+docs/control.md) side by side, and their settle traces."""
 
 from __future__ import annotations
 
