@@ -129,6 +129,7 @@ class NodeContext:
         self.counters: Counter[str] = Counter()
         self.incarnation = 0  # grows at every start and when an operator force-released this courier
         self.clock = 0  # Lamport clock: > every clock this node sent or received
+        self.boot = 0  # random at every start: stamped on this voter's grants (recovery.py, rollback)
         # the current event
         self.out: list[Output] = []
         self.batch = Batch()  # its durable changes, committed before `out` is returned

@@ -7,7 +7,10 @@ it returns why the message is out of bounds, or ``None``. The bounds (docs/proto
   waits and forced incarnations of a ``state``) is in the roster, every area it names (``areas``, ``keep``, the
   areas of a ``state``'s holdings) is in the conflict relation;
 * Lamport values (``c``, ``ts``, blocker ``ts``) are at most ``max(own clock, sender's last accepted c) +
-  clock_window``;
+  clock_window``, and each sender has a *clock budget*: the amount by which its accepted messages raised the
+  receiver's clock, refilled at ``clock_rate`` per second up to ``clock_window`` — so one peer can raise the
+  receiver's clock by one burst of at most ``clock_window`` and then by at most ``clock_rate`` per second of the
+  receiver's time (the creep towards the 2^53 cap takes centuries, not 2^13 messages);
 * sequence numbers (``seq``, ``lwm``, the seq of every request id) are at most ``seq_window`` above the highest seq
   of that courier accepted so far, vote numbers (``grant``) at most ``vote_window`` above the sender's last accepted
   one, incarnations (``inc``) at most ``inc_window`` above the sender's last accepted one; what a ``state`` says
@@ -38,6 +41,7 @@ class IngressBounds:
     seq_window: int = 2**32  # requests of one courier
     vote_window: int = 2**32  # votes of one voter
     inc_window: int = 2**20  # restarts of one courier
+    clock_rate: float = 2.0**20  # per s: the refill of a sender's clock budget (capacity clock_window)
     warn_interval: float = 10.0  # s between two warning lines of one kind
 
 
@@ -49,6 +53,8 @@ class _Seen:
     seq: int = 0
     grant: int = 0
     inc: int = 0
+    budget: float = -1.0  # clock budget left at ``at`` (negative: never charged, full)
+    at: float = 0.0
 
 
 class IngressGuard:
@@ -66,15 +72,28 @@ class IngressGuard:
             seen = self._seen[courier] = _Seen()
         return seen
 
-    def check(self, message: Message, own_clock: int) -> tuple[str, str] | None:
+    def _budget(self, seen: _Seen, now: float) -> float:
+        window = float(self.bounds.clock_window)
+        if seen.budget < 0:
+            return window
+        return min(window, seen.budget + self.bounds.clock_rate * max(0.0, now - seen.at))
+
+    def check(self, message: Message, own_clock: int, now: float = 0.0) -> tuple[str, str] | None:
         """``(kind, detail)`` of the first bound ``message`` breaks (kind: ``courier``, ``area``, ``clock``,
-        ``seq``, ``vote``, ``inc``), or ``None`` if it is within every bound."""
+        ``seq``, ``vote``, ``inc``), or ``None`` if it is within every bound; ``now``: the receiver's time (s)."""
         bounds = self.bounds
         sender = message.sender
         seen = self._seen.get(sender) or _Seen()
-        clock_limit = max(own_clock, seen.lc) + bounds.clock_window
+        base = max(own_clock, seen.lc)
+        clock_limit = base + bounds.clock_window
         if message.lc > clock_limit:
             return "clock", f"clock {message.lc} > {clock_limit} (own clock or last accepted + {bounds.clock_window})"
+        budget = self._budget(seen, now)
+        if message.lc - base > budget:
+            return "clock", (
+                f"clock {message.lc} raises the clock by {message.lc - base}, above the sender's clock budget"
+                f" {int(budget)} (refilled at {bounds.clock_rate:g}/s up to {bounds.clock_window})"
+            )
         values = message.__dict__
         for name in ("rid", "via"):
             rid = values.get(name)
@@ -101,6 +120,9 @@ class IngressGuard:
                     return "clock", f"{name}: ts {ts} > {clock_limit}"
                 if not areas <= self.areas:
                     return "area", f"{name}: {sorted(areas - self.areas)[:3]} not in the conflict relation"
+        for rid, _ in values.get("votes", ()):  # the receiver's votes a `state` says the peer counts
+            if (bad := self._check_rid(rid, "votes")) is not None:
+                return bad
         for courier, inc in values.get("forced", ()):
             if courier not in self.roster:
                 return "courier", f"forced: courier {courier!r} is not in the roster"
@@ -146,10 +168,15 @@ class IngressGuard:
             return "clock", f"{name}: ts {blocker.ts} > {clock_limit}"
         return self._check_rid(blocker.rid, name)
 
-    def accept(self, message: Message) -> None:
-        """Remember the values of ``message`` (it passed `check` and is handled now)."""
+    def accept(self, message: Message, own_clock: int | None = None, now: float = 0.0) -> None:
+        """Remember the values of ``message`` (it passed `check` and is handled now); with ``own_clock``, charge
+        what it raises the receiver's clock by to the sender's clock budget."""
         values = message.__dict__
         seen = self._of(message.sender)
+        if own_clock is not None:
+            raise_by = message.lc - max(own_clock, seen.lc)
+            if raise_by > 0:
+                seen.budget, seen.at = self._budget(seen, now) - raise_by, now
         seen.lc = max(seen.lc, message.lc)
         seen.seq = max(seen.seq, values.get("seq", 0), values.get("lwm", 0))
         seen.grant = max(seen.grant, values.get("grant", 0))

@@ -47,7 +47,7 @@ __all__ = [
     "request_seq",
 ]
 
-VERSION = 2
+VERSION = 3
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
 MAX_AREAS = 1024
@@ -133,6 +133,7 @@ class Grant(Message):
     rid: str
     grant: int
     inc: int = 0
+    boot: int = 0  # the voter's boot: random at every start (a requester counts only its newest boot's votes)
 
     TAG: ClassVar[str] = "grant"
 
@@ -238,11 +239,13 @@ class ForceAck(Message):
 class Sync(Message):
     """A starting node → every peer: what do you know of me? ``store`` names the node's store (random, new with
     every store and after a detected loss); ``recover`` = 1: the node lost its state and abstains until every peer
-    answered (a peer then withdraws its pending requests once per ``store``, see docs/protocol.md "Lost state")."""
+    answered (a peer then withdraws its pending requests once per ``store``, see docs/protocol.md "Lost state");
+    ``boot``: the node's boot (random at every start; the peer counts only votes of it stamped with this boot)."""
 
     store: int
     recover: int
     inc: int
+    boot: int = 0
 
     TAG: ClassVar[str] = "sync"
 
@@ -253,7 +256,8 @@ class SyncState(Message):
     request seq ``vseq`` and vote number ``vgrant`` of it this peer knows; this peer's ``held`` requests and those
     it recovers (``maybe`` held), as [rid, ts, areas]; the grants this peer (a voter) holds for the node's requests
     (``mine``) and the node's requests waiting here (``waits``); this peer's force-released incarnations
-    (``forced``)."""
+    (``forced``); the votes of the node this peer counts for its own requests (``votes``, [rid, vote number]: a
+    rolled-back voter finds here a vote it does not hold)."""
 
     store: int
     vinc: int
@@ -264,6 +268,7 @@ class SyncState(Message):
     mine: tuple[tuple[str, int, frozenset[str]], ...]
     waits: tuple[tuple[str, int, frozenset[str]], ...]
     forced: tuple[tuple[str, int], ...]
+    votes: tuple[tuple[str, int], ...] = ()
 
     TAG: ClassVar[str] = "state"
 
@@ -284,7 +289,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     SyncState,
 )
 _BY_TAG: dict[str, type[Message]] = {cls.TAG: cls for cls in MESSAGE_TYPES}
-_WIRE_NAMES = {"sender": "s", "lc": "c"}
+_WIRE_NAMES = {"sender": "s", "lc": "c", "boot": "b"}
 _KIND: dict[str, str] = {
     "sender": "id",
     "lc": "int",
@@ -312,6 +317,8 @@ _KIND: dict[str, str] = {
     "mine": "holdings",
     "waits": "holdings",
     "forced": "pairs",
+    "votes": "votes",
+    "boot": "int",
     "auth": "token",
 }
 _FIELDS: dict[type[Message], tuple[str, ...]] = {cls: tuple(f.name for f in fields(cls)) for cls in MESSAGE_TYPES}
@@ -328,7 +335,7 @@ def _to_json(kind: str, value: Any) -> Any:
         return [[b.courier, b.rid, b.ts] for b in value]
     if kind == "holdings":
         return [[rid, ts, sorted(areas)] for rid, ts, areas in value]
-    if kind == "pairs":
+    if kind in ("pairs", "votes"):
         return [list(item) for item in value]
     return value
 
@@ -431,6 +438,17 @@ def _pairs(value: Any, where: str) -> tuple[tuple[str, int], ...]:
     return tuple(out)
 
 
+def _votes(value: Any, where: str) -> tuple[tuple[str, int], ...]:
+    if not isinstance(value, list) or len(value) > MAX_PATH:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [rid, vote number] entries")
+    out = []
+    for item in value:
+        if not isinstance(item, list) or len(item) != 2:
+            raise MalformedMessage(f"{where}: entry {item!r} is not [rid, vote number]")
+        out.append((_rid(item[0], where), _int(item[1], where)))
+    return tuple(out)
+
+
 def _token(value: Any, where: str) -> str:
     if not isinstance(value, str) or len(value) > MAX_TOKEN_CHARS or not (value.isascii() and value.isprintable()):
         raise MalformedMessage(f"{where}: expected at most {MAX_TOKEN_CHARS} printable ASCII characters")
@@ -440,6 +458,7 @@ def _token(value: Any, where: str) -> str:
 _PARSE = {
     "token": _token,
     "id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path, "holdings": _holdings, "pairs": _pairs,
+    "votes": _votes,
 }
 _DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
 _EXPECTED_KEYS = {cls: frozenset({"v", "t", *(wire for _, wire, _ in layout)}) for cls, layout in _LAYOUT.items()}

@@ -43,8 +43,9 @@ The core keeps three rules:
 
 Restart (`start`) restores each role from the store in a fixed order — the voter (and its reconciliation echo of
 every persisted vote), the force-release operations, the removal record, then the requester (withdrawal or recovery
-of pending requests, resumed releases, ghost releases), then the start check or, for a store that lost its state,
-the recovery from the peers (``recovery.py``) — as one event that always commits. The store's records are checked
+of pending requests — kept, maybe held, while the start check runs —, resumed releases), then the start check or, for
+a store that lost its state, the recovery from the peers (``recovery.py``; ghosts are released and votes echoed when
+it ends) — as one event that always commits. The store's records are checked
 first (`check_state`): an inconsistent store refuses to start, naming the file and the damage.
 """
 
@@ -140,15 +141,16 @@ class ReservationNode:
         self._requester = Requester(
             ctx, config, conflicts, self._rto, self._incarnations, local_blockers=self._voter.waiting_blockers
         )
+        self._voter.own_maybe = lambda: [o.areas for o in self._requester.own.values() if o.recovering]
         self._prober = Prober(ctx, config, self._requester)
         self._guard = IngressGuard(membership.roster, conflicts.areas)  # bounds of hostile input (ingress.py)
         self._drops = DropLog(_log, node_id, self._guard.bounds.warn_interval)
         self._forcer = ForceReleaser(
             ctx, config, self._rto, self._incarnations, self._requester, self._voter, force_authority
         )
+        self._new_identity: Callable[[], int] = getattr(store, "new_identity", new_store_id)
         self._resync = Resync(
-            ctx, config, self._rto, self._incarnations, self._requester, self._voter,
-            getattr(store, "new_identity", new_store_id),
+            ctx, config, self._rto, self._incarnations, self._requester, self._voter, self._new_identity
         )
         self._handlers: dict[type[Message], Callable[[Any, float], None]] = {
             Request: self._voter.on_request,
@@ -201,6 +203,12 @@ class ReservationNode:
         return self._resync.recovering
 
     @property
+    def checking_state(self) -> bool:
+        """The start check runs: the store looks intact and its voter abstains until every peer answered what it
+        knows of this node (a rolled-back store then starts recovering, ``lost_state``; ``recovery.py``)."""
+        return self._resync.checking
+
+    @property
     def flush_after_request(self) -> bool:
         """Whether the runner should `flush` right after sending a request (``NodeConfig.lazy_held``)."""
         return self.config.lazy_held
@@ -244,6 +252,7 @@ class ReservationNode:
             "peers_alive": dict(sorted(self.alive.items())),
             "counters": dict(sorted(self.counters.items())),
             "lost_state": self._resync.recovering,
+            "checking_state": self._resync.checking,
         }
 
     # ------------------------------------------------------------------------------------------ entry points
@@ -262,6 +271,7 @@ class ReservationNode:
         def run() -> None:
             ctx = self._ctx
             ctx.must_commit = True  # the new incarnation is on disk before anything else happens
+            ctx.boot = self._new_identity()  # this start's grants carry it (recovery.py: rollback)
             meta = state.meta
             ctx.incarnation = meta.get("incarnation", 0) + 1
             next_seq = meta.get("next_seq", 0)  # the end of the reserved block
@@ -273,7 +283,8 @@ class ReservationNode:
             self._voter.restore(state.grants, state.tombstones, state.low_water, meta.get("next_grant", 0))
             self._forcer.restore(state.forces, now)
             self._incarnations.forced.update(state.forced)
-            for rid in self._requester.restore(state.own, next_seq, durable_seq, now):
+            check = not state.amnesic and meta.get("incarnation", 0) > 0  # the start check runs (recovery.py)
+            for rid in self._requester.restore(state.own, next_seq, durable_seq, now, check):
                 self._prober.arm(rid, now)
             self._resync.start(state, now)  # lost state: recover it from the peers; else check the store with them
 
@@ -304,6 +315,13 @@ class ReservationNode:
         self._require_started()
         return self._event(now, lambda: self._requester.withdraw(request_id, now))
 
+    def abandon_recovering(self, request_id: str, now: float) -> list[Output]:
+        """The courier is physically outside recovering request ``request_id``'s areas (the agents layer knows its
+        pose): give the request up — safe like any release — with `Refused`. Other requests: no-op. This is what
+        resolves two conflicting maybe-held requests after lost state, which the votes alone cannot tell apart."""
+        self._require_started()
+        return self._event(now, lambda: self._requester.abandon(request_id, now))
+
     def receive(self, data: bytes, sender: str, now: float) -> list[Output]:
         """Handle bytes from peer ``sender``; malformed or forged-looking input is counted, logged and dropped."""
         self._require_started()
@@ -324,13 +342,13 @@ class ReservationNode:
             counters["malformed"] += 1
             self._drops.drop("malformed", sender, str(error), now)
             return []
-        bad = self._guard.check(message, self._ctx.clock)  # before anything is handled or persisted
+        bad = self._guard.check(message, self._ctx.clock, now)  # before anything is handled or persisted
         if bad is not None:
             counters["out_of_bounds"] += 1
             counters[f"out_of_bounds_{bad[0]}"] += 1
             self._drops.drop(f"out-of-bounds ({bad[0]})", sender, f"{message.TAG}: {bad[1]}", now)
             return []
-        self._guard.accept(message)
+        self._guard.accept(message, self._ctx.clock, now)
         counters[f"received_{message.TAG}"] += 1
         return self._event(now, lambda: self._dispatch(message, now))
 
@@ -411,6 +429,9 @@ class ReservationNode:
                 self._deferred = Batch()
             batch.set_meta("lamport", ctx.clock)
             self._requester.stamp(batch)  # durable_seq, and the reserved ids extended ahead of need
+            floor = self._resync.durable_floor()
+            if floor is not None:  # until the start check ends, the ids without a record stay ghosts (recovery.py)
+                batch.set_meta("durable_seq", floor)
             try:
                 self.store.apply(batch)
             except Exception as error:  # memory is ahead of disk now: never answer from it again
@@ -450,6 +471,9 @@ class ReservationNode:
             return
         if kind in _FROM_VOTERS and message.sender not in self.voters:
             ctx.ignore("not_a_voter")  # only committee votes count (safety: majorities of one committee)
+            return
+        if kind is Grant and self._resync.stale_vote(message):  # type: ignore[arg-type]
+            ctx.ignore("old_boot")  # a vote of the voter's life before its last start: maybe rolled back since
             return
         self._handlers[kind](message, now)
 

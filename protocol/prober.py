@@ -84,12 +84,20 @@ class Prober:
         else:
             schedule.at, schedule.interval = now + after, after
 
+    def _schedule(self, own: OwnRequest) -> ProbeSchedule:
+        """``own``'s probe schedule (a request adopted by a recovery or start check gets one from its creation)."""
+        schedule = self._schedules.get(own.rid)
+        if schedule is None:
+            after = self._config.deadlock_after
+            schedule = self._schedules[own.rid] = ProbeSchedule(own.created + after, after)
+        return schedule
+
     def next_deadline(self, holding: bool) -> float | None:
         """When the next probe round is due (only a courier that holds areas probes)."""
         if not holding:
             return None
         me = self._me
-        times = [self._schedules[o.rid].at for o in self._requester.pending() if o.blocking_couriers(me)]
+        times = [self._schedule(o).at for o in self._requester.pending() if o.blocking_couriers(me)]
         return min(times) if times else None
 
     def tick(self, own: OwnRequest, now: float, holding: bool) -> None:
@@ -97,7 +105,7 @@ class Prober:
         if not holding:
             return
         cfg = self._config
-        schedule = self._schedules[own.rid]
+        schedule = self._schedule(own)
         if schedule.at > now:
             return
         # Only a courier that holds areas while it waits can be on a deadlock cycle as the yielder (see

@@ -62,6 +62,7 @@ from minifab.protocol.messages import (
 )
 from minifab.protocol.outputs import Granted, Refused, Released
 from minifab.protocol.store import Batch
+from minifab.protocol.timing import RetransmitTimeout, RttEstimator
 
 __all__ = ["OwnRequest", "RequestState", "Requester", "RetransmitTimeout", "RttEstimator"]
 
@@ -100,6 +101,7 @@ class OwnRequest:
     lazy: bool = False  # created with ``lazy_held``: its "held" may not reach the disk before `Granted`
     recovering: bool = False  # pending at a restart: maybe held before the crash, resolved by the voters' answers
     denied: set[str] = field(default_factory=set)  # recovering: voters that answered the new incarnation "queued"
+    forgot: bool = False  # recovering after lost state: this node's own vote may be given and forgotten
 
     def record(self) -> dict[str, Any]:
         """The persisted form (table ``own``): plain values, the state as its string."""
@@ -119,54 +121,6 @@ class OwnRequest:
     def blocking(self, me: str) -> set[Blocker]:
         """Other couriers' requests this one waits for, as the voters that have not granted it reported them."""
         return {b for v, bs in self.queued.items() if v not in self.votes for b in bs if b.courier != me}
-
-
-@dataclass
-class RttEstimator:
-    """Round-trip estimate of a node's exchanges (RFC 6298): smoothed RTT and mean deviation."""
-
-    srtt: float | None = None
-    rttvar: float = 0.0
-    samples: int = 0
-
-    def sample(self, rtt: float) -> None:
-        """Fold in one measured round trip (seconds)."""
-        rtt = max(0.0, rtt)
-        self.samples += 1
-        if self.srtt is None:
-            self.srtt, self.rttvar = rtt, rtt / 2
-        else:
-            self.rttvar = 0.75 * self.rttvar + 0.25 * abs(self.srtt - rtt)
-            self.srtt = 0.875 * self.srtt + 0.125 * rtt
-
-    def timeout(self, floor: float, ceiling: float) -> float:
-        """``srtt + 4·rttvar`` clamped to ``[floor, ceiling]`` (``floor`` before the first sample)."""
-        if self.srtt is None:
-            return floor
-        return min(ceiling, max(floor, self.srtt + 4 * self.rttvar))
-
-
-class RetransmitTimeout:
-    """The node's retransmission timing: the adaptive timeout (one estimator for every exchange) and backoff.
-
-    Timing never enters the safety argument: it only decides when an idempotent message is repeated."""
-
-    def __init__(self, config: NodeConfig) -> None:
-        self._config = config
-        self.rtt = RttEstimator()
-
-    def current(self) -> float:
-        """The current retransmission timeout: adaptive (RTT-based) with ``retransmit_after`` as the floor."""
-        cfg = self._config
-        if not cfg.adaptive_retransmit:
-            return cfg.retransmit_after
-        return self.rtt.timeout(cfg.retransmit_after, cfg.max_backoff)
-
-    def next_interval(self, backoff: dict[str, float], peer: str) -> float:
-        """The wait before the next retransmission to ``peer``; doubles ``backoff[peer]`` up to ``max_backoff``."""
-        current = backoff.get(peer, self._config.retransmit_after)
-        backoff[peer] = min(2 * current, self._config.max_backoff)
-        return current
 
 
 class Requester:
@@ -255,10 +209,13 @@ class Requester:
         return request_id(self._me, self.next_seq)
 
     # ------------------------------------------------------------------------------------- persistence hooks
-    def restore(self, records: Mapping[str, dict[str, Any]], next_seq: int, durable_seq: int, now: float) -> list[str]:
-        """At start: reload the records, withdraw what was pending (or recover it, if lazy), resume releases, release
-        the ghosts (ids in ``[durable_seq, next_seq)`` without a record) and reserve a new block of ids. Returns the
-        recovering requests (asked of the voters again)."""
+    def restore(
+        self, records: Mapping[str, dict[str, Any]], next_seq: int, durable_seq: int, now: float, check: bool = False
+    ) -> list[str]:
+        """At start: reload the records, withdraw what was pending (or recover it, if lazy; ``check``: keep it, maybe
+        held, until the start check resolves it, recovery.py), resume releases, note the ghosts (ids in
+        ``[durable_seq, next_seq)`` without a record, `release_ghosts`), reserve a new block of ids. Returns the
+        recovering requests (to arm their deadlock probes)."""
         ctx = self._ctx
         self.next_seq = next_seq  # the end of the reserved block: skip what was left of it
         asked: list[str] = []
@@ -271,9 +228,11 @@ class Requester:
             ctx.clock = max(ctx.clock, own.ts)
             self.own[rid] = own
             if own.state is RequestState.PENDING and not own.lazy:  # never granted: its Granted needed "held" on disk
-                ctx.emit(Refused(rid, own.areas, _RESTARTED))
-                ctx.counters["refused"] += 1
-                self.begin_release(own, frozenset(), now)
+                own.recovering = check  # unless the store was rolled back from after that
+                if check:
+                    asked.append(rid)
+                else:
+                    self.withdraw_restarted(own, now)
             elif own.state is RequestState.PENDING:
                 own.recovering = True
                 ctx.counters["recovering"] += 1
@@ -281,19 +240,28 @@ class Requester:
                 asked.append(rid)
             elif own.state is RequestState.DONE or own.keep != own.areas:
                 self.begin_release(own, own.keep, now)
-        # Requests possibly sent but not yet on disk when the node stopped (their record is written lazily):
-        # release them everywhere, so that no vote for them lingers. Their ids are never reused (reserved block).
-        # With no older record, one release of the last id does it: its low-water mark covers all lower ids.
-        ghosts = [request_id(self._me, seq) for seq in range(durable_seq, self.next_seq)]
-        self.ghost_requests = frozenset(ghosts)
-        for rid in ghosts if self.own else ghosts[-1:]:
-            ghost = OwnRequest(rid, request_seq(rid), ctx.clock, frozenset(), RequestState.DONE, frozenset(), now)
-            self.own[rid] = ghost
-            ctx.counters["ghost_releases"] += 1
-            self.begin_release(ghost, frozenset(), now)
+        self.ghost_requests = frozenset(request_id(self._me, seq) for seq in range(durable_seq, self.next_seq))
         self.seq_reserved = self.next_seq + max(1, self._config.seq_block)
         ctx.batch.set_meta("next_seq", self.seq_reserved)
         return asked
+
+    def withdraw_restarted(self, own: OwnRequest, now: float) -> None:
+        """Withdraw ``own``, pending at the restart and never held: `Refused`, released everywhere."""
+        own.recovering = False
+        self._ctx.counters["refused"] += 1
+        self._ctx.emit(Refused(own.rid, own.areas, _RESTARTED))
+        self.begin_release(own, frozenset(), now)
+
+    def release_ghosts(self, now: float) -> None:
+        """Once the start check (or recovery) allows it: release everywhere the requests possibly sent but not yet
+        on disk when the node stopped (ghosts: never granted), so that no vote for them lingers; their ids are never
+        reused. With no other record, one release of the last id does it (its low-water mark covers the rest)."""
+        ghosts = [rid for rid in sorted(self.ghost_requests, key=request_seq) if rid not in self.own]
+        for rid in ghosts if self.own else ghosts[-1:]:
+            ghost = OwnRequest(rid, request_seq(rid), self._ctx.clock, frozenset(), RequestState.DONE, frozenset(), now)
+            self.own[rid] = ghost
+            self._ctx.counters["ghost_releases"] += 1
+            self.begin_release(ghost, frozenset(), now)
 
     def stamp(self, batch: Batch) -> None:
         """Before a commit: record ``durable_seq`` (every issued request's record is in ``batch`` or on disk) and
@@ -362,10 +330,16 @@ class Requester:
         own = self.own.get(rid)
         if own is None or own.state is not RequestState.PENDING or own.recovering:
             return  # recovering: maybe held, never withdrawn
-        self._ctx.counters["withdrawn"] += 1
-        self._ctx.counters["refused"] += 1
+        self._ctx.counters.update(("withdrawn", "refused"))
         self._ctx.emit(Refused(rid, own.areas, "withdrawn"))
         self.begin_release(own, frozenset(), now)
+
+    def abandon(self, rid: str, now: float) -> None:
+        """The courier is not in recovering request ``rid``'s areas: give it up like a release (`Refused`)."""
+        own = self.own.get(rid)
+        if own is not None and own.state is RequestState.PENDING and own.recovering:
+            self._ctx.counters["abandoned_recovering"] += 1
+            self.withdraw_restarted(own, now)
 
     def forced_out(self, now: float) -> None:
         """An operator removed this courier: give everything up, properly released so that no vote lingers."""
@@ -388,8 +362,7 @@ class Requester:
         ctx = self._ctx
         recovering = [o for o in self.own.values() if o.state is RequestState.PENDING and o.recovering]
         for own in [o for o in self.own.values() if o.state is RequestState.PENDING and not o.recovering]:
-            ctx.counters["withdrawn_voter_lost_state"] += 1
-            ctx.counters["refused"] += 1
+            ctx.counters.update(("withdrawn_voter_lost_state", "refused"))
             ctx.emit(Refused(own.rid, own.areas, f"voter {voter} lost its state; request again"))
             self.begin_release(own, frozenset(), now)
         if recovering:
@@ -425,7 +398,7 @@ class Requester:
         given is asked of the voters again, like a lazy request found pending at a restart (`recovering`)."""
         ctx = self._ctx
         own = OwnRequest(
-            rid, request_seq(rid), ts, areas, RequestState.PENDING, areas, now, lazy=True, recovering=True
+            rid, request_seq(rid), ts, areas, RequestState.PENDING, areas, now, lazy=True, recovering=True, forgot=True
         )
         self.own[rid] = own
         self.next_seq = max(self.next_seq, own.seq + 1)
@@ -516,10 +489,15 @@ class Requester:
         if own is None and request_owner(msg.rid) == self._me and request_seq(msg.rid) < self.next_seq:
             # A vote for a request finished long ago (a voter restored it, or a late duplicate): free it.
             ctx.counters["stale_grants"] += 1
-            ctx.send(voter, Release(self._me, ctx.clock, ctx.incarnation, msg.rid, frozenset(), 0))
+            self.release_lost([msg.rid], now)  # retransmitted until every voter acknowledged
             return
-        if own is not None and own.release_out and voter not in own.acked:
-            ctx.send(voter, self._release_message(own))  # the voter missed our release: repeat it now
+        if own is not None and own.release_out:  # the voter missed our release (or rolled back its ack): again
+            own.acked.discard(voter)
+            ctx.send(voter, self._release_message(own))
+            return
+        if own is not None and own.state is RequestState.HELD:
+            if voter in own.votes:  # a vote counted already: a restarted voter's echo, confirmed
+                ctx.send(voter, Held(self._me, ctx.clock, own.rid, msg.grant))
             return
         if own is None or own.state is not RequestState.PENDING:
             return
@@ -557,13 +535,11 @@ class Requester:
                 return
             # Every vote of a request held before the crash is still given (votes last until released): once
             # more than K - quorum voters say "not granted", no quorum can have granted it, so it was never held.
-            own.denied.add(voter)
+            if not (own.forgot and voter == self._me):  # a forgotten vote's "queued" proves nothing
+                own.denied.add(voter)
             if len(own.denied) > len(self._m.voters) - self._m.quorum:
-                own.recovering = False
                 ctx.counters["recovered_refused"] += 1
-                ctx.counters["refused"] += 1
-                ctx.emit(Refused(own.rid, own.areas, _RESTARTED))
-                self.begin_release(own, frozenset(), now)
+                self.withdraw_restarted(own, now)
                 return
         self._rtt_sample(own, voter, now)
         own.queued[voter] = msg.blockers

@@ -24,8 +24,8 @@ from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.errors import ProtocolError
 from minifab.protocol.node import ReservationNode
-from minifab.protocol.outputs import Granted, Output, Refused, Send
-from minifab.protocol.store import MemoryStore, Store
+from minifab.protocol.outputs import Granted, Output, Refused, Released, Send
+from minifab.protocol.store import MemoryStore, Store, StoreState
 
 __all__ = ["Cluster", "EventLoop", "NetConfig", "OutputListener", "SimNetwork", "SimulationError"]
 
@@ -148,6 +148,8 @@ class Cluster:
         self.unrecovered: dict[str, frozenset[str]] = {}
         self._recovering: dict[str, dict[str, frozenset[str]]] = {}  # restarted courier -> requests it recovers
         self.lost: set[str] = set()  # nodes whose store lost its state: wiped (down) or recovering from the peers
+        self.rolled_back: set[str] = set()  # of those, the nodes whose store was restored to an older snapshot
+        self._fresh: dict[str, frozenset[str]] = {}  # rolled-back node -> areas granted since its restart
         self.removed: set[str] = set()
         self.listeners: list[OutputListener] = []
         self.violations: list[str] = []
@@ -173,7 +175,11 @@ class Cluster:
         )
         self.nodes[node] = instance
         outputs = instance.start(self.loop.now)
-        if instance.lost_state:  # it knows nothing yet: what it occupies must come back when the recovery ends
+        if instance.lost_state or node in self.rolled_back:
+            # It knows nothing yet, or its records may be stale (a rollback: until its start check or recovery
+            # ends, only what it physically occupies and what it is granted now count as its holdings); what it
+            # occupies must come back when the check or the recovery ends.
+            self._fresh[node] = frozenset()
             self.lost.add(node)
             self._recovering[node] = {}
             self.unrecovered[node] = physically_held
@@ -199,7 +205,8 @@ class Cluster:
         if instance is None:
             return
         self._absorb_counters(instance)
-        self.crashed_holdings[node] = instance.held | self.unrecovered.pop(node, frozenset())
+        held = instance.held if node not in self._fresh else instance.held & self._fresh.pop(node)
+        self.crashed_holdings[node] = held | self.unrecovered.pop(node, frozenset())
         self._recovering.pop(node, None)
         self._timer_token[node] = self._timer_token.get(node, 0) + 1
         self._timer_at.pop(node, None)
@@ -213,6 +220,17 @@ class Cluster:
             raise SimulationError("only a MemoryStore can be wiped")
         store.wipe()
         self.lost.add(node)
+
+    def rollback(self, node: str, snapshot: StoreState) -> None:
+        """Rollback: the crashed ``node``'s store is restored to an older ``snapshot`` (a backup, a VM snapshot)."""
+        if node in self.nodes:
+            raise SimulationError(f"node {node!r} must be down to be rolled back")
+        store = self.stores[node]
+        if not isinstance(store, MemoryStore):
+            raise SimulationError("only a MemoryStore can be rolled back")
+        store.restore(snapshot)
+        self.lost.add(node)
+        self.rolled_back.add(node)
 
     def remove(self, node: str) -> None:
         """The courier is physically taken off the platen (crashes it if running); it never restarts."""
@@ -244,6 +262,10 @@ class Cluster:
         """``node`` withdraws its pending request ``rid``."""
         self._after(node, self.nodes[node].withdraw(rid, self.loop.now))
 
+    def abandon(self, node: str, rid: str) -> None:
+        """``node``'s courier is not in recovering request ``rid``'s areas: it gives the request up."""
+        self._after(node, self.nodes[node].abandon_recovering(rid, self.loop.now))
+
     def force_release(self, operator_node: str, courier: str) -> None:
         """An operator at ``operator_node`` force-releases ``courier``."""
         self._after(operator_node, self.nodes[operator_node].force_release(courier, self.loop.now))
@@ -258,9 +280,11 @@ class Cluster:
         """A node that lost its state finished recovering it: it must hold again everything it physically
         occupies (its adopted requests)."""
         instance = self.nodes.get(node)
-        if instance is None or instance.lost_state:
+        if instance is None or instance.lost_state or instance.checking_state:
             return
         self.lost.discard(node)
+        self.rolled_back.discard(node)
+        self._fresh.pop(node, None)
         recovering = instance.recovering
         maybe = frozenset().union(*recovering.values())
         missing = self.unrecovered.get(node, frozenset()) - instance.held - maybe
@@ -270,7 +294,7 @@ class Cluster:
                 " physically occupies"
             )
         self._recovering[node] = dict(recovering)
-        self.unrecovered[node] = self.unrecovered.get(node, frozenset()) & maybe
+        self.unrecovered[node] = (self.unrecovered.get(node, frozenset()) & maybe) - instance.held  # held: covered
 
     def _deliver(self, sender: str, to: str, data: bytes) -> None:
         instance = self.nodes.get(to)
@@ -292,6 +316,13 @@ class Cluster:
 
     def _note_recovery(self, node: str, item: Output) -> None:
         """A restarted courier's occupied areas stay in `holdings` until held again; withdrawing one is a violation."""
+        if node in self._fresh:  # a rolled-back node: what it holds for sure
+            fresh = self._fresh[node]
+            if isinstance(item, Granted):
+                self._fresh[node] = fresh | item.areas
+            elif isinstance(item, Released):  # the courier is out of them
+                self._fresh[node] = fresh - item.areas
+                self.unrecovered[node] = self.unrecovered.get(node, frozenset()) - item.areas
         if node in self.lost and isinstance(item, Granted):  # a request adopted by the recovery of lost state
             self.unrecovered[node] = self.unrecovered.get(node, frozenset()) - item.areas
             return
@@ -338,7 +369,11 @@ class Cluster:
     # ------------------------------------------------------------------------------------------------ checks
     def holdings(self) -> dict[str, frozenset[str]]:
         """Areas each courier physically may occupy now: live nodes' holdings and crashed couriers' last ones."""
-        out = {n: inst.held | self.unrecovered.get(n, frozenset()) for n, inst in self.nodes.items()}
+        fresh, unrecovered = self._fresh, self.unrecovered
+        out = {
+            n: (inst.held if n not in fresh else inst.held & fresh[n]) | unrecovered.get(n, frozenset())
+            for n, inst in self.nodes.items()
+        }
         out.update(self.crashed_holdings)
         return out
 

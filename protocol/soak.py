@@ -22,6 +22,7 @@ from minifab.protocol.errors import ProtocolError
 from minifab.protocol.node import ReservationNode
 from minifab.protocol.outputs import Deadlock, Granted, Output, Refused, Released
 from minifab.protocol.simnet import Cluster, NetConfig, SimulationError
+from minifab.protocol.store import MemoryStore, StoreState
 
 __all__ = [
     "ACQUIRE_TAGS",
@@ -87,7 +88,13 @@ class RandomCourier:
 
     def _step(self) -> None:
         instance = self._instance
-        if instance is None or self.pending is not None:
+        if instance is None:
+            return
+        occupied = self.cluster.unrecovered.get(self.node, frozenset())  # where it physically is, not held again
+        for rid, areas in list(instance.recovering.items()):  # maybe held: but the courier knows it is not there
+            if not areas & occupied and self._instance is not None:
+                self.cluster.abandon(self.node, rid)
+        if self.pending is not None or self._instance is None:
             return
         budget_left = self.log.budget[self.node] > 0
         held = instance.held
@@ -175,6 +182,8 @@ class ScenarioConfig:
     removal_probability: float = 0.1  # per run: one courier is removed and force-released
     downtime: tuple[float, float] = (0.02, 0.4)
     amnesia_probability: float = 0.0  # per crash: the store loses every record (one node at a time; see SCENARIOS)
+    rollback_probability: float = 0.0  # per crash (not wiped): the store is restored to a snapshot of its past
+    snapshot_after: tuple[float, float] = (0.0, 0.3)  # s after each start: the snapshot a rollback restores
     partition_span: tuple[float, float] = (0.05, 0.5)
 
 
@@ -238,8 +247,17 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
             courier.on_output(item)
 
     cluster.listeners.append(route)
+    snapshots: dict[str, StoreState] = {}  # node -> the older state a rollback restores
+    rollback_rng = random.Random(seed * 104729 + 31)  # its own stream: the other faults of a seed are unchanged
 
     def boot(node: str) -> None:
+        if config.rollback_probability > 0:  # a backup / VM snapshot of its store, taken a little later
+            def take() -> None:
+                store = cluster.stores[node]
+                if cluster.alive(node) and node not in cluster.lost and isinstance(store, MemoryStore):
+                    snapshots[node] = store.snapshot()
+
+            cluster.loop.after(rollback_rng.uniform(*config.snapshot_after), take)
         old = couriers.get(node)
         if old is not None:
             old.active = False
@@ -291,6 +309,18 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
                     operators.remove(victim)
                     cluster.loop.after(0.05, reissue[0])
                 for rid in [r for r in log.open if r.rpartition("#")[0] == victim]:  # died with its records
+                    del log.open[rid]
+                    log.lost_in_crash += 1
+            elif (
+                not wipe and victim in snapshots and not removed and not sole_voter and not cluster.lost - {victim}
+                and rollback_rng.random() < config.rollback_probability
+            ):
+                storage_faults["rollback"] += 1
+                cluster.rollback(victim, snapshots.pop(victim))
+                if victim in operators:  # a force-release issued after the snapshot is lost with it: issued again
+                    operators.remove(victim)
+                    cluster.loop.after(0.05, reissue[0])
+                for rid in [r for r in log.open if r.rpartition("#")[0] == victim]:  # their caller died
                     del log.open[rid]
                     log.lost_in_crash += 1
             restart_at = min(cluster.loop.now + down, config.fault_until)
@@ -433,36 +463,40 @@ def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None 
 
 AMNESIA = 0.15
 """Per crash, the probability that the store is wiped too, in the families where amnesia is exercised."""
+ROLLBACK = 0.15
+"""Per crash (of a store not wiped), the probability that the store is rolled back to an older snapshot."""
+
+_STORAGE_FAULTS: dict[str, float] = {"amnesia_probability": AMNESIA, "rollback_probability": ROLLBACK}
 
 SCENARIOS: dict[str, ScenarioConfig] = {
-    "default": ScenarioConfig(amnesia_probability=AMNESIA),
+    "default": ScenarioConfig(**_STORAGE_FAULTS),
     "clean": ScenarioConfig(
         crash_rate=0.0, partition_rate=0.0, removal_probability=0.0, net=NetConfig(drop=0.0, duplicate=0.0)
     ),
     "contended": ScenarioConfig(
-        nodes=(5, 7), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4),
-        amnesia_probability=AMNESIA,
+        nodes=(5, 7), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4), **_STORAGE_FAULTS
     ),
-    "lossy": ScenarioConfig(net=NetConfig(drop=0.4, duplicate=0.3, delay_max=0.1), settle=90.0,
-                            amnesia_probability=AMNESIA),
-    "faulty": ScenarioConfig(crash_rate=6.0, partition_rate=6.0, removal_probability=0.3, fault_until=2.0,
-                             amnesia_probability=AMNESIA),
-    "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5), amnesia_probability=AMNESIA),
+    "lossy": ScenarioConfig(net=NetConfig(drop=0.4, duplicate=0.3, delay_max=0.1), settle=90.0, **_STORAGE_FAULTS),
+    "faulty": ScenarioConfig(
+        crash_rate=6.0, partition_rate=6.0, removal_probability=0.3, fault_until=2.0, **_STORAGE_FAULTS
+    ),
+    "committee": ScenarioConfig(nodes=(4, 9), committee=(1, 5), **_STORAGE_FAULTS),
     "committee_contended": ScenarioConfig(
         nodes=(5, 8), committee=(3, 5), areas=(1, 3), workload=WorkloadConfig(chain=0.6, requests_per_courier=4),
-        amnesia_probability=AMNESIA,
+        **_STORAGE_FAULTS,
     ),
     # lazy "held" (NodeConfig.lazy_held): restarts recover requests from the voters. No removals: with a voter gone
     # for good a recovery can stall (liveness only), see docs/protocol.md "Lazy held".
-    # (no amnesia with lazy held: see docs/protocol.md "Lost state", known limits)
-    "lazy": ScenarioConfig(node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0),
+    "lazy": ScenarioConfig(node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0, **_STORAGE_FAULTS),
     "lazy_committee": ScenarioConfig(
-        nodes=(4, 9), committee=(1, 5), node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0
+        nodes=(4, 9), committee=(1, 5), node=NodeConfig(lazy_held=True), crash_rate=4.0, removal_probability=0.0,
+        **_STORAGE_FAULTS,
     ),
     # thrifty requests (a quorum first, the rest on retransmission), with and without a committee
-    "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True), amnesia_probability=AMNESIA),
+    "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True), **_STORAGE_FAULTS),
     "thrifty_committee": ScenarioConfig(
-        nodes=(4, 9), committee=(3, 5), node=NodeConfig(thrifty=True, lazy_held=True), removal_probability=0.0
+        nodes=(4, 9), committee=(3, 5), node=NodeConfig(thrifty=True, lazy_held=True), removal_probability=0.0,
+        **_STORAGE_FAULTS,
     ),
 }
 """Named scenario families; ``mixed`` (see :func:`scenario_for`) rotates through them by seed."""

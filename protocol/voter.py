@@ -36,7 +36,7 @@ Invariants:
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,6 +55,7 @@ from minifab.protocol.messages import (
     ReleaseAck,
     Relinquish,
     Request,
+    request_owner,
     request_seq,
 )
 from minifab.protocol.requester import RetransmitTimeout
@@ -78,8 +79,11 @@ class Ballot:
     areas: frozenset[str]  # only shrinks
     grant: int | None = None
     held: bool = False  # the requester told us it holds (so inquiring is pointless)
+    silent: bool = False  # installed for a maybe-held request after lost state: blocks, never sent as a vote
     inquire_at: float | None = None  # next Inquire due (None: not asking)
     inquire_backoff: float = 0.0
+    echo_at: float | None = None  # restored vote: re-sent until the requester shows it knows (None: it does)
+    echo_backoff: float = 0.0
 
     @property
     def priority(self) -> tuple[int, str]:
@@ -95,6 +99,7 @@ class Ballot:
             "ts": self.ts,
             "areas": sorted(self.areas),
             "grant": self.grant,
+            **({"silent": True} if self.silent else {}),
         }
 
 
@@ -127,7 +132,9 @@ class Voter:
         self._tombs: dict[str, set[int]] = {}  # requester -> finished seqs ≥ its low-water mark (persisted)
         self._low_water: dict[str, int] = {}  # requester -> every lower seq is finished (persisted, only grows)
         self._next_grant = 0  # the next vote number (persisted as meta next_grant)
-        self.abstaining = False  # the store lost its state (recovery.py): answer no request, grant nothing
+        self.abstaining = False  # start check or lost state (recovery.py): answer no request, grant nothing
+        self.own_maybe: Callable[[], list[frozenset[str]]] = list  # areas of this courier's maybe-held requests
+        self._unheard: list[Request] = []  # this node's own requests ignored while abstaining (never re-sent)
 
     # -------------------------------------------------------------------------------------- shared plumbing
     @property
@@ -199,15 +206,18 @@ class Voter:
         probe = Ballot("", courier, 0, 0, 0, areas)
         return any(True for _ in self._conflicting(probe, self._grants))
 
-    def install(self, rid: str, courier: str, ts: int, areas: frozenset[str], now: float) -> None:
-        """After a recovery: request ``rid`` of ``courier`` is held or maybe held; hold a grant for it here (never
-        sent: nobody counts it) so that this voter never grants against a vote it may have forgotten. One that
-        conflicts with a grant of another courier here (its release is then on its way) waits instead."""
-        seq = request_seq(rid)
-        finished = seq < self._low_water.get(courier, 0) or seq in self._tombs.get(courier, ())
-        if rid in self._grants or rid in self._waiting or not areas or finished:
-            return
-        ballot = Ballot(rid, courier, self._incarnations.newest.get(courier, 0), seq, ts, areas, held=True)
+    def install(
+        self, rid: str, courier: str, ts: int, areas: frozenset[str], now: float, silent: bool = False
+    ) -> None:
+        """After a recovery or start check: request ``rid`` of ``courier`` is held or maybe held; hold a grant for it
+        here so that this voter never grants against a vote it may have forgotten. One that conflicts with a grant
+        of another courier here (its release is then on its way) waits instead. ``silent`` (maybe held): the grant
+        is never sent, so never counted — this voter's forgotten vote may have gone to a conflicting maybe-held
+        request instead, and at most one of them is held; the others' votes decide (docs/protocol.md)."""
+        seq, inc = request_seq(rid), self._incarnations.newest.get(courier, 0)
+        if rid in self._grants or rid in self._waiting or not areas or self._stale(courier, inc, seq):
+            return  # finished, or its courier force-released since the report
+        ballot = Ballot(rid, courier, inc, seq, ts, areas, held=True, silent=silent)
         if any(True for _ in self._conflicting(ballot, self._grants)):
             self._waiting[rid] = ballot
             return
@@ -231,19 +241,47 @@ class Voter:
         low_water: Mapping[str, int],
         next_grant: int,
     ) -> None:
-        """At start: reload the persisted votes and re-send each to its requester (reconciliation: a pending
-        requester counts it, a finished one frees it), then the tombstones and low-water marks."""
+        """At start: reload the persisted votes (`echo` re-sends them once the start check allows this voter to
+        vote), then the tombstones and low-water marks."""
         self._next_grant = next_grant
         for rid, rec in grants.items():
             self._grants[rid] = Ballot(
-                rid, rec["requester"], rec["inc"], rec["seq"], rec["ts"], frozenset(rec["areas"]), rec["grant"]
+                rid, rec["requester"], rec["inc"], rec["seq"], rec["ts"], frozenset(rec["areas"]), rec["grant"],
+                held=bool(rec.get("silent")), silent=bool(rec.get("silent")),
             )
             self._next_grant = max(self._next_grant, rec["grant"] + 1)
             self._incarnations.note(rec["requester"], rec["inc"])
-        for ballot in sorted(self._grants.values(), key=lambda b: b.priority):
-            self._send(ballot.requester, self._grant_message(ballot))
         self._tombs = {r: set(s) for r, s in tombstones.items()}
         self._low_water = dict(low_water)
+
+    def echo(self, now: float) -> None:
+        """Re-send every vote to its requester (reconciliation after a restart: a pending requester counts it, a
+        finished one frees it), stamped with this boot; then hear this node's own requests ignored while it
+        abstained (its requester never re-sends them to itself)."""
+        for ballot in sorted(self._grants.values(), key=lambda b: b.priority):
+            if not ballot.silent:
+                self._send(ballot.requester, self._grant_message(ballot))
+                ballot.echo_at, ballot.echo_backoff = now + self._rto.current(), self._rto.current()
+        unheard, self._unheard = self._unheard, []
+        for msg in unheard:
+            self.on_request(msg, now)
+
+    def forget(self) -> None:
+        """A rollback was found: drop every ballot (as if wiped; the recovery learns what is held). Tombstones and
+        low-water marks stay: a request finished before the backup is finished still."""
+        for rid in list(self._grants):
+            self._batch.delete_grant(rid)
+            del self._grants[rid]
+        for rid in list(self._waiting):
+            del self._waiting[rid]
+
+    def holds_vote(self, rid: str, grant: int) -> bool:
+        """Whether this voter holds vote number ``grant`` for ``rid`` (a peer counts it: the start check), or has
+        since seen the request finished (released after the peer answered)."""
+        ballot = self._grants.get(rid)
+        courier, seq = request_owner(rid), request_seq(rid)
+        finished = seq < self._low_water.get(courier, 0) or seq in self._tombs.get(courier, ())
+        return finished or (ballot is not None and ballot.grant == grant)
 
     # ---------------------------------------------------------------------------------------- messages in
     def on_request(self, msg: Request, now: float) -> None:
@@ -252,13 +290,22 @@ class Voter:
         self._incarnations.note(requester, msg.inc)
         if self.abstaining:
             self._ctx.ignore("abstaining")  # lost state (recovery.py): no vote, no queue report
+            if requester == self._me:
+                self._unheard.append(msg)
             return
         self._advance_low_water(requester, msg.lwm)
         if self._stale(requester, msg.inc, msg.seq) or not msg.areas:
-            self._ctx.ignore("stale_request")
+            self._ctx.ignore("stale_request")  # finished here: "not granted" (a recovering request learns it)
+            echo = self._incarnations.newest.get(requester, 0)
+            self._send(requester, Queued(self._me, self._ctx.clock, msg.rid, (), echo))
             return
         rid = msg.rid
         granted = self._grants.get(rid)
+        if granted is not None:
+            granted.echo_at = None  # the requester knows of it
+        if granted is not None and granted.silent:
+            self._ctx.ignore("silent_grant")  # maybe held after lost state: this vote is never counted
+            return
         if granted is not None:
             if msg.inc > granted.inc:  # asked again by a restarted requester (recovery): its old relinquish is void
                 granted.inc = msg.inc
@@ -300,7 +347,7 @@ class Voter:
         ballot = self._grants.get(msg.rid)
         if ballot is not None and ballot.grant == msg.grant:
             ballot.held = True
-            ballot.inquire_at = None
+            ballot.inquire_at = ballot.echo_at = None
 
     def on_release(self, msg: Release, now: float) -> None:
         """The requester keeps only ``keep`` of the request (∅: finished): shrink or drop the ballot, acknowledge."""
@@ -326,7 +373,25 @@ class Voter:
         elif not msg.keep:
             self._tombstone(requester, seq)
         self._send(requester, ReleaseAck(self._me, self._ctx.clock, msg.rid, msg.keep))
+        self._unsilence()
         self._schedule(now)
+
+    def _unsilence(self) -> None:
+        """A silent grant (`install`) votes again once no other courier's silent grant and no maybe-held request
+        of this courier conflicts with it: the requests it contended with are resolved."""
+        silent = [b for b in self._grants.values() if b.silent]
+        if not silent:
+            return
+        mine = self.own_maybe()
+        conflict = self.conflicts.sets_conflict
+        for ballot in silent:
+            contested = any(
+                o.silent and o.requester != ballot.requester and conflict(o.areas, ballot.areas) for o in silent
+            )
+            if not contested and not any(conflict(areas, ballot.areas) for areas in mine):
+                ballot.silent = False
+                self._batch.put_grant(ballot.rid, ballot.record())
+                self._send(ballot.requester, self._grant_message(ballot))
 
     def drop_courier(self, courier: str, up_to: int | None = None) -> int | None:
         """Force-release: delete every ballot of ``courier`` (of its incarnations up to ``up_to`` only, if given: an
@@ -347,13 +412,19 @@ class Voter:
         self._schedule(now)
 
     def tick(self, now: float) -> None:
-        """Send the inquiries that are due."""
+        """Send the inquiries that are due, and repeat the restart echo of votes not yet confirmed (a lost echo
+        would leave the vote of a request finished before a rollback of this store lingering)."""
         if any(g.inquire_at is not None and g.inquire_at <= now for g in self._grants.values()):
             self._schedule(now)
+        for ballot in self._grants.values():
+            if ballot.echo_at is not None and ballot.echo_at <= now:
+                self._send(ballot.requester, self._grant_message(ballot))
+                ballot.echo_backoff = min(2 * ballot.echo_backoff, self._config.max_backoff)
+                ballot.echo_at = now + ballot.echo_backoff
 
     def next_deadline(self) -> float | None:
-        """When the next inquiry is due."""
-        times = [b.inquire_at for b in self._grants.values() if b.inquire_at is not None]
+        """When the next inquiry or echo is due."""
+        times = [t for b in self._grants.values() for t in (b.inquire_at, b.echo_at) if t is not None]
         return min(times) if times else None
 
     def _schedule(self, now: float) -> None:
@@ -457,7 +528,7 @@ class Voter:
     def _grant_message(self, ballot: Ballot) -> Grant:
         """This voter's vote for ``ballot``, echoing the requester's newest incarnation it has heard of."""
         echo = self._incarnations.newest.get(ballot.requester, 0)
-        return Grant(self._me, self._ctx.clock, ballot.rid, ballot.grant or 0, echo)
+        return Grant(self._me, self._ctx.clock, ballot.rid, ballot.grant or 0, echo, self._ctx.boot)
 
     def _stale(self, requester: str, inc: int, seq: int) -> bool:
         if self._incarnations.is_forced(requester, inc):

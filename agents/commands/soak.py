@@ -101,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         stats["liveness_failures"] += bool(result.liveness)
         stats["worst_time_to_grant_s"] = max(stats.get("worst_time_to_grant_s", 0.0), *result.time_to_grant, 0.0)
         stats["grants"] += result.grants
+        for kind, count in result.storage_faults.items():  # amnesia / rollback faults of this family
+            stats[kind] = stats.get(kind, 0) + count
         violations += len(result.violations)
         if not result.ok:
             failing.append(
@@ -181,7 +183,8 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"  {family:>19}: {stats['seeds']:.0f} seeds, {stats['violations']:.0f} violations, "
             f"{stats['liveness_failures']:.0f} liveness failures, worst time to grant "
-            f"{stats.get('worst_time_to_grant_s', 0.0):.3f} s"
+            f"{stats.get('worst_time_to_grant_s', 0.0):.3f} s, amnesia {stats.get('amnesia', 0):.0f}, "
+            f"rollback {stats.get('rollback', 0):.0f}"
         )
     print(f"  {events} simulated events in {report['elapsed_s']:.1f} s wall, {report['cpu_s']:.1f} s CPU")
     if args.json is not None:

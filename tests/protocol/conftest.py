@@ -44,9 +44,25 @@ class Manual:
         for n in self.roster:
             self.boot(n)
 
-    def boot(self, node: str) -> None:
+    def boot(self, node: str, check: bool = False) -> None:
+        """(Re)start ``node``; ``check``: also let its start check end (`end_check`)."""
         self.nodes[node] = ReservationNode(node, self.roster, self.conflicts, self.stores[node], self.config)
         self.take(node, self.nodes[node].start(self.now))
+        if check:
+            self.end_check(node)
+
+    def end_check(self, node: str) -> None:
+        """Deliver only ``node``'s start-check messages (its `Sync`s, the peers' answers) until the check ends."""
+        self.take(node, self.nodes[node].tick(self.now))  # the Sync leaves with the first tick
+        for _ in range(100):
+            if not self.nodes[node].checking_state:
+                return
+            ours = [i for i, w in enumerate(self.wire) if (w.sender, w.message.TAG) == (node, "sync")
+                    or (w.to, w.message.TAG) == (node, "state")]
+            if not ours:
+                raise AssertionError(f"{node}'s start check waits for peers that are down")
+            self.deliver(ours[0])
+        raise AssertionError(f"{node}'s start check does not end")
 
     def crash(self, node: str) -> None:
         del self.nodes[node]

@@ -77,3 +77,38 @@ def test_a_state_message_is_bounded_like_the_others():
     assert g.check(state(held=[("ghost#1", 1, frozenset({"A"}))]), 0)[0] == "courier"
     assert g.check(state(vseq=BOUNDS.seq_window + 1), 0)[0] == "seq"
     assert g.check(state(forced=[("ghost", 1)]), 0)[0] == "courier"
+
+
+def test_a_peer_cannot_creep_the_clock_towards_the_cap_faster_than_the_budget_refills():
+    """Each accepted jump is charged to the sender's clock budget (at most clock_window, refilled at clock_rate/s):
+    after one burst, a peer raises the receiver's clock by at most clock_rate per second of the receiver's time."""
+    g, own, now = guard(), 0, 0.0
+    step = BOUNDS.clock_window  # the largest jump the window allows
+    assert g.check(req(lc=own + step), own, now) is None  # a rejoining voter's first jump: the full burst
+    g.accept(req(lc=own + step), own, now)
+    own += step + 1
+    refused = g.check(req(lc=own + step), own, now + 1.0)
+    assert refused is not None and refused[0] == "clock" and "clock budget" in refused[1]
+    small = int(BOUNDS.clock_rate)  # one second later, a jump of clock_rate is within the refilled budget ...
+    assert g.check(req(lc=own + small), own, now + 1.0) is None
+    g.accept(req(lc=own + small), own, now + 1.0)
+    own += small + 1
+    assert g.check(req(lc=own + 2), own, now + 1.0)[0] == "clock"  # ... and spends it
+    assert g.check(req(lc=own), own, now + 1.0) is None  # a message that does not raise the clock costs nothing
+    assert g.check(req(lc=own + 10), own, now + 1.0 + 1e-5) is None  # 10 µs later: ~10 more
+    other = Request("c", own + step, 1, 0, own + step, frozenset({"A"}), 0)
+    assert g.check(other, own, now + 1.0) is None  # the budget is per sender: one peer cannot starve the others
+
+
+@given(st.lists(st.floats(0.0, 10.0), min_size=1, max_size=40))
+def test_the_clock_raised_by_one_peer_is_bounded_by_burst_plus_rate_times_time(gaps):
+    g, own, now = guard(), 0, 0.0
+    for gap in gaps:
+        now += gap
+        lc = own + BOUNDS.clock_window
+        while g.check(req(lc=lc), own, now) is not None and lc > own + 1:
+            lc = own + (lc - own) // 2
+        if g.check(req(lc=lc), own, now) is None:
+            g.accept(req(lc=lc), own, now)
+            own = max(own, lc) + 1
+    assert own <= BOUNDS.clock_window + BOUNDS.clock_rate * now + 2 * len(gaps) + 1

@@ -104,7 +104,7 @@ def test_stale_relinquish_from_before_the_crash_takes_back_a_vote_counted_by_the
     pick(cluster, "v", "q", "inquire")  # q relinquishes: Relinquish(inc=1) stays in flight
     assert [w.message.TAG for w in cluster.wire if w.sender == "q" and w.to == "v"] == ["relinquish"]
     cluster.crash("q")
-    cluster.boot("q")
+    cluster.boot("q", check=True)
     assert cluster.nodes["q"].recovering == {q_rid: frozenset({"x"})}
     pick(cluster, "q", "v", "req", inc=2)
     pick(cluster, "q", "w", "req", inc=2)
@@ -136,7 +136,7 @@ def test_stale_relinquish_after_the_voter_restarted_too(manual) -> None:
     pick(cluster, "v", "q", "grant")
     pick(cluster, "v", "q", "inquire")
     cluster.crash("q")
-    cluster.boot("q")
+    cluster.boot("q", check=True)
     pick(cluster, "q", "v", "req", inc=2)
     pick(cluster, "q", "w", "req", inc=2)
     pick(cluster, "v", "q", "grant")
@@ -144,7 +144,7 @@ def test_stale_relinquish_after_the_voter_restarted_too(manual) -> None:
     assert cluster.nodes["q"].held == {"x"}
     delayed = [w for w in cluster.wire if w.to == "v" and w.message.TAG == "relinquish"]
     cluster.crash("v")
-    cluster.boot("v")
+    cluster.boot("v", check=True)
     cluster.wire.extend(delayed)  # still in flight
     cluster.tick_all(1.5)  # p retransmits
     pick(cluster, "p", "v", "req")
@@ -175,7 +175,7 @@ def test_withdraw_of_a_recovering_request_is_refused(manual) -> None:
     cluster.deliver_all()
     assert granted(cluster, "x") == [Granted(rid, frozenset({"A"}))]  # the courier moves into A
     cluster.crash("x")
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     node = cluster.nodes["x"]
     assert node.recovering == {rid: frozenset({"A"})}
     assert rid not in node.pending_requests()
@@ -201,7 +201,7 @@ def test_relinquish_delivered_before_the_restart_is_harmless(manual) -> None:
     pick(cluster, "v", "q", "inquire")
     pick(cluster, "q", "v", "relinquish")
     cluster.crash("q")
-    cluster.boot("q")
+    cluster.boot("q", check=True)
     for _ in range(40):
         cluster.deliver_all()
         assert conflicting_holders(cluster, X, {}) == [] and voter_conflicts(cluster, X) == []
@@ -230,7 +230,7 @@ def test_old_queued_answers_do_not_withdraw_a_request_held_before_the_crash(manu
     assert granted(cluster, "q") == [Granted(q_rid, frozenset({"x"}))]
     assert cluster.stores["q"].load().own[q_rid]["state"] == "pending"  # "held" not on disk yet
     cluster.crash("q")  # drops what was addressed to q: re-inject the old "queued" answers as delayed copies
-    cluster.boot("q")
+    cluster.boot("q", check=True)
     node = cluster.nodes["q"]
     for voter in ("u", "v"):
         old = Queued(voter, 99, q_rid, (), 1)
@@ -260,7 +260,7 @@ def test_old_grant_of_a_relinquished_vote_is_not_counted(manual) -> None:
     pick(cluster, "v", "q", "inquire")
     pick(cluster, "q", "v", "relinquish")  # v takes g back and grants p#0
     cluster.crash("q")
-    cluster.boot("q")
+    cluster.boot("q", check=True)
     node = cluster.nodes["q"]
     cluster.take("q", node.receive(grant_g.data, "v", cluster.now))  # the old copy of Grant(g)
     pick(cluster, "q", "w", "req", inc=2)
@@ -288,12 +288,12 @@ def test_requester_voter_and_another_voter_crash_together(manual) -> None:
         cluster.deliver_all()
         cluster.tick_all(0.05)
     assert granted(cluster, "p") == []
-    cluster.boot("y")
+    cluster.boot("y")  # its start check waits for x (down): y abstains meanwhile
     for _ in range(10):
         cluster.deliver_all()
         assert conflicting_holders(cluster, AB, {"x": frozenset({"A"})}) == []
         cluster.tick_all(0.05)
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     for _ in range(20):
         cluster.deliver_all()
         assert conflicting_holders(cluster, AB, {"x": frozenset({"A"})}) == [] and voter_conflicts(cluster, AB) == []
@@ -316,7 +316,7 @@ def test_repeated_crashes_during_recovery_with_answers_of_every_incarnation(manu
     late = []
     for _ in range(3):
         cluster.crash("x")
-        cluster.boot("x")
+        cluster.boot("x", check=True)
         assert cluster.nodes["x"].recovering == {rid: frozenset({"A"})}
         for voter in ("y", "z"):
             pick(cluster, "x", voter, "req")
@@ -347,7 +347,7 @@ def test_partial_release_before_the_crash_is_durable(manual) -> None:
         "seq": 0, "ts": 1, "areas": ["A", "C"], "state": "held", "keep": ["A"], "lazy": True
     }
     cluster.crash("x")
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     assert cluster.nodes["x"].held == {"A"} and cluster.nodes["x"].recovering == {}
     other = cluster.request("z", {"C"})
     blocked = cluster.request("y", {"A"})
@@ -370,13 +370,15 @@ def test_deferred_held_is_committed_with_the_next_request(manual) -> None:
     own = cluster.stores["x"].load().own
     assert own[first]["state"] == "held" and own[second]["state"] == "pending"
     cluster.crash("x")
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     assert cluster.nodes["x"].held == {"A"} and set(cluster.nodes["x"].recovering) == {second}
 
 
 def test_ghost_request_next_to_a_recovering_one(manual) -> None:
     """A lazily held request on disk as "pending" and a later request sent but never flushed (a ghost): the restart
-    releases the ghost everywhere and recovers the first; no voter keeps a vote for the ghost, and A stays x's."""
+    recovers the first; the ghost, which y granted, could also be a request a rolled-back store lost (issue 13), so
+    it is asked of the voters again rather than released blindly. Nothing conflicts, no voter keeps a vote for the
+    ghost once x releases what it does not occupy, and A stays x's."""
     cluster = manual(["x", "y", "z"], AB, LAZY)
     rid = cluster.request("x", {"A"})
     flush(cluster, "x")
@@ -387,15 +389,18 @@ def test_ghost_request_next_to_a_recovering_one(manual) -> None:
     cluster.crash("x")
     assert ghost not in cluster.stores["x"].load().own
     assert cluster.stores["x"].load().own[rid]["state"] == "pending"
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     node = cluster.nodes["x"]
-    assert ghost in node.ghost_requests and node.recovering == {rid: frozenset({"A"})}
+    assert ghost in node.ghost_requests and node.recovering == {rid: frozenset({"A"}), ghost: frozenset({"C"})}
     rival = cluster.request("z", {"B"})
     for _ in range(20):
         cluster.deliver_all()
         assert conflicting_holders(cluster, AB, {"x": frozenset({"A"})}) == [] and voter_conflicts(cluster, AB) == []
         cluster.tick_all(0.05)
-    assert node.held == {"A"} and node.recovering == {}
+    assert "A" in node.held and node.recovering == {}
+    cluster.take("x", node.release(node.held - {"A"}, cluster.now))  # the agents layer: x is not in C
+    cluster.settle(rounds=10)
+    assert node.held == {"A"}
     assert all(ghost not in n.voter_grants() for n in cluster.nodes.values())
     assert rival not in {g.request_id for g in granted(cluster, "z")}
 
@@ -408,7 +413,7 @@ def test_force_release_of_a_recovering_courier_refuses_and_frees(manual) -> None
     flush(cluster, "x")
     cluster.deliver_all()
     cluster.crash("x")
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     cluster.wire.clear()  # the recovery's requests are lost
     cluster.take("z", cluster.nodes["z"].force_release("x", cluster.now))
     cluster.settle(rounds=20)
@@ -430,7 +435,7 @@ def test_force_release_of_another_courier_during_a_recovery_keeps_the_recovered_
     cluster.request("y", {"B"})
     cluster.deliver_all()
     cluster.crash("x")
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     cluster.take("z", cluster.nodes["z"].force_release("y", cluster.now))
     for _ in range(20):
         cluster.deliver_all()

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.messages import request_seq
 from minifab.protocol.node import ReservationNode
-from minifab.protocol.outputs import Granted, Refused
+from minifab.protocol.outputs import Granted, Refused, Released
 from minifab.protocol.recovery import check_state
 from minifab.protocol.soak import SCENARIOS, run_seed
 from minifab.protocol.store import Batch, MemoryStore, StoreDamaged
@@ -111,6 +111,73 @@ def test_rolled_back_store_is_detected_by_the_start_check(manual) -> None:
     assert not cluster.nodes["y"].lost_state  # and it recovered
 
 
+def test_rolled_back_voter_never_votes_before_its_check_and_learns_the_vote_it_lost(manual) -> None:
+    """y's store goes back to a backup taken before y voted for x's A (z never heard of it): the file looks intact,
+    so y starts an ordinary start check — and abstains until every peer answered. x's answer says it counts y's vote
+    for A, which y does not hold: y recovers, keeps a grant for x's A, and z's conflicting B is never granted."""
+    cluster = manual(XYZ, RELATION)
+    backup = cluster.stores["y"].snapshot()
+    hold_a_with_x_and_y(cluster)
+    cluster.crash("y")
+    cluster.stores["y"].restore(backup)
+    cluster.boot("y")
+    y = cluster.nodes["y"]
+    assert y.checking_state and not y.lost_state
+    early = cluster.request("z", {"B"})
+    cluster.deliver_all()  # z's request reaches y before any answer: y abstains (no vote, no queue report)
+    assert y.counters["ignored_abstaining"] >= 1 and granted(cluster, "z") == []
+    cluster.settle(rounds=20)
+    assert y.counters["lost_state"] == 1 and not y.lost_state and not y.checking_state
+    assert any(courier == "x" for courier, _ in y.voter_grants().values())
+    assert Refused(early, frozenset({"B"}), "voter y lost its state; request again") in cluster.events["z"]
+    blocked = cluster.request("z", {"B"})
+    cluster.settle(rounds=20)
+    assert granted(cluster, "z") == []
+    cluster.take("x", cluster.nodes["x"].release({"A"}, cluster.now))
+    cluster.settle(rounds=20)
+    assert [g.request_id for g in granted(cluster, "z")] == [blocked]
+
+
+def test_a_vote_of_an_older_boot_is_never_counted_once_the_voter_restarted(manual) -> None:
+    """A Grant y sent before it crashed (and before a rollback could make it forget it) arrives after x answered
+    y's start check: x ignores it (``ignored_old_boot``); y's own echo, stamped with its new boot, counts."""
+    cluster = manual(XYZ, RELATION)
+    rid = cluster.request("x", {"A"})
+    cluster.drop(lambda w: w.to == "z")
+    pick = next(i for i, w in enumerate(cluster.wire) if (w.sender, w.to) == ("x", "y"))
+    cluster.deliver(pick)  # y votes; its Grant waits on the wire
+    stale = [w for w in cluster.wire if (w.sender, w.to, w.message.TAG) == ("y", "x", "grant")]
+    cluster.wire = [w for w in cluster.wire if w not in stale]
+    cluster.crash("y")
+    cluster.boot("y", check=True)  # x answered y's Sync: from now on only y's new boot counts
+    cluster.wire.extend(stale)  # the old Grant, delayed
+    cluster.deliver_all()
+    assert cluster.nodes["x"].counters["ignored_old_boot"] == 1
+    cluster.settle(rounds=20)  # y's echo (new boot): x holds A on x's and y's votes
+    assert cluster.nodes["x"].held == {"A"} and Granted(rid, frozenset({"A"})) in cluster.events["x"]
+
+
+def test_a_rolled_back_holding_that_was_released_since_is_released_again(manual) -> None:
+    """x's store goes back to when it held A; x released A since, and z holds B (conflicting) now. At restart x's
+    records say "held A", but too few voters grant it: x releases it (`Released`) instead of claiming A."""
+    cluster = manual(XYZ, RELATION)
+    cluster.request("x", {"A"})
+    cluster.settle(rounds=5)
+    backup = cluster.stores["x"].snapshot()
+    cluster.take("x", cluster.nodes["x"].release({"A"}, cluster.now))
+    cluster.settle(rounds=5)
+    cluster.request("z", {"B"})
+    cluster.settle(rounds=5)
+    assert cluster.nodes["z"].held == {"B"}
+    cluster.crash("x")
+    cluster.stores["x"].restore(backup)
+    cluster.boot("x")
+    assert cluster.nodes["x"].held == {"A"}  # the stale record, until the check ends
+    cluster.settle(rounds=20)
+    assert cluster.nodes["x"].held == frozenset() and Released(frozenset({"A"})) in cluster.events["x"]
+    assert cluster.nodes["z"].held == {"B"}
+
+
 def _state(**changes):
     store = MemoryStore()
     batch = Batch()
@@ -154,7 +221,9 @@ def test_consistent_records_pass() -> None:
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.integers(0, 10**6), st.sampled_from(["default", "contended", "committee", "faulty"]))
+@given(
+    st.integers(0, 10**6), st.sampled_from(["default", "contended", "committee", "faulty", "lazy", "lazy_committee"])
+)
 def test_every_crash_wiping_its_store_keeps_the_invariant(seed, family) -> None:
     """The abstention rule under the simulator's faults, with amnesia at every crash (one node at a time)."""
     config = dataclasses.replace(SCENARIOS[family], amnesia_probability=1.0)
@@ -162,7 +231,21 @@ def test_every_crash_wiping_its_store_keeps_the_invariant(seed, family) -> None:
     assert result.violations == [] and result.liveness == [], (result.violations or result.liveness)[:3]
 
 
-def test_the_soak_families_inject_amnesia_and_stay_safe_and_live() -> None:
+def test_the_soak_families_inject_amnesia_and_rollback_and_stay_safe_and_live() -> None:
     results = [run_seed(seed, SCENARIOS["default"]) for seed in range(40)]
     assert sum(r.storage_faults.get("amnesia", 0) for r in results) >= 5
+    assert sum(r.storage_faults.get("rollback", 0) for r in results) >= 5
     assert [r.seed for r in results if not r.ok] == []
+    for family, config in SCENARIOS.items():  # every family with crashes has both storage faults
+        if config.crash_rate > 0:
+            assert config.amnesia_probability > 0 and config.rollback_probability > 0, family
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 10**6), st.sampled_from(["default", "contended", "committee", "lazy", "thrifty_committee"]))
+def test_every_crash_rolling_its_store_back_keeps_the_invariant(seed, family) -> None:
+    """The start check under the simulator's faults, with a rollback (to a snapshot of the node's own past) at every
+    crash that does not wipe the store (one faulty store at a time)."""
+    config = dataclasses.replace(SCENARIOS[family], rollback_probability=1.0)
+    result = run_seed(seed, config)
+    assert result.violations == [] and result.liveness == [], (result.violations or result.liveness)[:3]

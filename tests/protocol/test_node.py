@@ -174,9 +174,10 @@ def test_restart_keeps_holdings_and_voter_grants_and_withdraws_pending(manual) -
     cluster.boot("x")
     node = cluster.nodes["x"]
     assert node.held == {"A"} and node.incarnation == 2
-    assert Refused(pending, frozenset({"C"}), "restarted before the grant; request again") in cluster.events["x"]
-    assert node.recovering == {}
+    assert node.recovering == {pending: frozenset({"C"})}  # kept, maybe held, until the start check ends ...
     cluster.settle(rounds=5)
+    assert Refused(pending, frozenset({"C"}), "restarted before the grant; request again") in cluster.events["x"]
+    assert node.recovering == {}  # ... which shows that no voter granted it: withdrawn
     blocked = cluster.request("z", {"B"})
     cluster.settle(rounds=5)
     assert granted(cluster, "z") == []  # A is still held by x after both restarts
@@ -238,7 +239,7 @@ def test_recovery_ignores_answers_sent_before_the_crash(manual) -> None:
     cluster.take("x", cluster.nodes["x"].flush(cluster.now))
     old = Grant("y", 50, rid, 0, 1)  # as y would have answered incarnation 1
     cluster.crash("x")
-    cluster.boot("x")
+    cluster.boot("x", check=True)
     node = cluster.nodes["x"]
     before = node.counters["ignored_old_answer"]
     cluster.take("x", node.receive(encode(old), "y", cluster.now))
@@ -310,7 +311,8 @@ def test_late_duplicate_request_after_release_is_not_granted(manual) -> None:
     cluster.take("x", cluster.nodes["x"].release({"A"}, cluster.now))
     cluster.deliver_all()
     out = cluster.nodes["z"].receive(late.data, "x", cluster.now)
-    assert out == [] and not cluster.nodes["z"].voter_grants()
+    assert [decode(o.data).TAG for o in out] == ["queued"]  # "not granted here" (a recovering request learns it)
+    assert decode(out[0].data).blockers == () and not cluster.nodes["z"].voter_grants()
 
 
 def test_malformed_and_forged_input_is_counted_and_changes_nothing(manual) -> None:
@@ -450,13 +452,29 @@ def test_sqlite_backed_node_restores_votes_and_holdings(tmp_path) -> None:
     for n in XYZ:
         stores[n].close()
     reopened = {n: ReservationNode(n, XYZ, RELATION, SqliteStore(tmp_path / f"{n}.sqlite")) for n in XYZ}
-    echoes = {n: node.start(1.0) for n, node in reopened.items()}
+    started = {n: node.start(1.0) for n, node in reopened.items()}
     assert reopened["x"].held == {"A"} and reopened["x"].incarnation == 2
     assert all(rid in node.voter_grants() for node in reopened.values())
-    echoed = [decode(o.data) for n in ("y", "z") for o in echoes[n]]
-    assert [m.rid for m in echoed if m.TAG == "grant"] == [rid, rid]  # reconciliation echo
-    # plus one release of the last reserved, never persisted request id (ghost release), nothing else
-    assert {m.TAG for m in echoed} == {"grant", "release"}
+    assert all(node.checking_state for node in reopened.values())  # each abstains until its peers answered
+    first = [decode(o.data) for n in ("y", "z") for o in started[n]]
+    # nothing before the check: no vote, and not even the release of the last reserved, never persisted request id
+    # (a ghost: released once the check shows no rollback hides it)
+    assert first == []
+    wire = [(n, o) for n, outs in started.items() for o in outs if isinstance(o, Send)]
+    ticked = {n: node.tick(1.0) for n, node in reopened.items()}  # the start check's Sync leaves with the first tick
+    assert all({decode(o.data).TAG for o in out} == {"sync"} for out in ticked.values())
+    wire += [(n, o) for n, out in ticked.items() for o in out if isinstance(o, Send)]
+    echoed = []
+    while wire:
+        sender, item = wire.pop(0)
+        for target in ([item.to] if item.to else [p for p in XYZ if p != sender]):
+            message = decode(item.data)
+            if sender in ("y", "z") and message.TAG == "grant":
+                echoed.append(message)
+            replies = reopened[target].receive(item.data, sender, 1.0)
+            wire += [(target, o) for o in replies if isinstance(o, Send)]
+    assert not any(node.checking_state or node.lost_state for node in reopened.values())
+    assert [m.rid for m in echoed] == [rid, rid]  # the reconciliation echo, once the check passed
     for node in reopened.values():
         node.store.close()
 
@@ -572,7 +590,10 @@ def test_retransmission_timeout_adapts_to_the_round_trip(manual) -> None:
 
 
 def test_request_lost_before_persisting_is_released_at_restart(manual) -> None:
-    """The own record of a pending request is written lazily: a crash before that releases it everywhere."""
+    """The own record of a pending request is written lazily: a crash before that loses it. A ghost that no quorum
+    granted is released everywhere; this one was granted by y and z — a quorum — which a rolled-back store could
+    also show for a request it held, so the start check holds it again (the courier then releases what it does not
+    occupy)."""
     cluster = manual(XYZ, RELATION)
     rid = cluster.request("x", {"A"})
     assert rid not in cluster.stores["x"].load().own  # not yet on disk: the Request left without a commit
@@ -583,6 +604,9 @@ def test_request_lost_before_persisting_is_released_at_restart(manual) -> None:
     assert all(rid in cluster.nodes[v].voter_grants() for v in ("y", "z"))
     cluster.boot("x")
     assert rid in cluster.nodes["x"].ghost_requests and cluster.nodes["x"].held == frozenset()
+    cluster.settle(rounds=5)
+    assert Granted(rid, frozenset({"A"})) in cluster.events["x"]
+    cluster.take("x", cluster.nodes["x"].release({"A"}, cluster.now))
     cluster.settle(rounds=5)
     assert all(cluster.nodes[v].voter_grants() == {} for v in XYZ)
     rid2 = cluster.request("x", {"A"})

@@ -1,5 +1,6 @@
 """Storage faults on real protocol-agent processes over Zenoh on loopback (issue 13, storage half): a wiped WAL, a
-truncated store, a corrupt record, one store opened twice, a full disk (a real 1 MiB tmpfs).
+store restored from a backup (rollback), a truncated store, a corrupt record, one store opened twice, a full disk
+(a real 1 MiB tmpfs).
 
 Every wait is for an output line or a snapshot condition, with a timeout; nothing sleeps to synchronise.
 """
@@ -7,6 +8,7 @@ Every wait is for an output line or a snapshot condition, with a timeout; nothin
 from __future__ import annotations
 
 import contextlib
+import shutil
 import sqlite3
 import subprocess
 from pathlib import Path
@@ -39,6 +41,7 @@ def test_wiped_wal_voter_abstains_and_no_area_is_granted_twice(tmp_path) -> None
         wiped.start()
         wiped.wait("ready", 30, mark)
         late.start()
+        late.poll_snapshot(lambda s: not s["checking_state"], 30)  # a restart asks every peer first
         wiped.poll_snapshot(
             lambda s: not s["lost_state"] and any(g["courier"] == holder.node_id for g in s["voter_grants"]), 30
         )
@@ -47,6 +50,42 @@ def test_wiped_wal_voter_abstains_and_no_area_is_granted_twice(tmp_path) -> None
         late.send("acquire l A")
         late.poll_snapshot(lambda s: any(holder.node_id in w["blocked_by"] for w in s["waiting"]), 20)
         assert not late.seen(granted, late_mark), "a wiped voter's forgotten vote let a second courier into A"
+        released_at = holder.request("release A", "releasing", 10)["t"]
+        answer = late.wait("granted", 20, late_mark)
+        assert answer["areas"] == ["A"] and answer["t"] > released_at
+
+
+def test_rolled_back_store_voter_abstains_and_no_area_is_granted_twice(tmp_path) -> None:
+    """A backup of n01's store (SQLite's online backup, taken while it runs) is restored after n01 voted for n00's A
+    (n02 is down): n01 restarts intact-looking but without that vote. Its start check finds that n00 counts a vote
+    n01 does not hold: it recovers (abstains, learns n00 holds A), so n02 never gets A while n00 holds it."""
+    with Fleet(3, areas=["A"], workdir=tmp_path) as fleet:
+        fleet.wait_mesh(30)
+        holder, rolled, late = fleet.agents
+        db = fleet.dir / f"{rolled.node_id}.sqlite"
+        backup = tmp_path / "backup.sqlite"
+        with contextlib.closing(sqlite3.connect(db)) as live, contextlib.closing(sqlite3.connect(backup)) as copy:
+            live.backup(copy)
+        late.stop()
+        assert holder.request("acquire h A", "granted", 10)["areas"] == ["A"]  # on the votes of n00 and n01
+        rolled.kill()
+        for suffix in ("", "-wal", "-shm"):
+            Path(f"{db}{suffix}").unlink(missing_ok=True)
+        shutil.copy2(backup, db)  # the restore: n01's vote for A is gone, the file is intact
+        mark = rolled.mark()
+        rolled.start()
+        rolled.wait("ready", 30, mark)
+        late.start()  # n01's start check waits for every peer
+        rolled.poll_snapshot(
+            lambda s: not s["lost_state"] and not s["checking_state"]
+            and any(g["courier"] == holder.node_id for g in s["voter_grants"]), 30
+        )
+        assert "the store was rolled back: the voter abstains" in rolled.stderr_tail(20000)
+        late.poll_snapshot(lambda s: not s["checking_state"] and not s["lost_state"], 30)
+        late_mark = late.mark()
+        late.send("acquire l A")
+        late.poll_snapshot(lambda s: any(holder.node_id in w["blocked_by"] for w in s["waiting"]), 20)
+        assert not late.seen(granted, late_mark), "a rolled-back voter's forgotten vote let a second courier into A"
         released_at = holder.request("release A", "releasing", 10)["t"]
         answer = late.wait("granted", 20, late_mark)
         assert answer["areas"] == ["A"] and answer["t"] > released_at
