@@ -14,6 +14,11 @@ Each fleet size runs with every agent a voter and, with ``--voters K`` (K < N), 
 agents (the uncontended probers are then non-voters: 2K messages per acquisition); ``--durability full,process``
 repeats every row with the stores at ``synchronous=FULL`` and ``NORMAL``.
 
+Just before each row, the same run measures the floor of an acquisition (`minifab.agents.runtime.baselines`): the raw
+Zenoh round trip between two processes as the agents receive it (asyncio wake-up included) and one durable commit,
+each after the probers' own pause (``--gap-ms``), and every row's uncontended latency is also printed as a ratio to
+their sum (goal, issue 14: p50 ≤ 2×, p99 ≤ 5×).
+
 This module is the command line (arguments, table, JSON); the measurements are
 `minifab.agents.runtime.protocol_bench`, the process fleet `minifab.agents.runtime.protocol_fleet`.
 """
@@ -29,16 +34,19 @@ from pathlib import Path
 from typing import Any
 
 from minifab.agents.errors import InputError
+from minifab.agents.runtime.baselines import Baseline, measure_baseline
 from minifab.agents.runtime.protocol_bench import bench_one
 from minifab.agents.targets import Target, add_check_option, exit_status, report, targets_json
 
-__all__ = ["TARGET_P50_MS", "TARGET_P99_MS", "print_table", "register", "row_targets", "run", "targets"]
+__all__ = ["FLOOR_P50_RATIO", "FLOOR_P99_RATIO", "TARGET_P50_MS", "TARGET_P99_MS", "print_baseline", "print_table",
+           "register", "row_targets", "run", "targets"]
 
 
 def print_table(rows: Sequence[dict[str, Any]]) -> None:
     """The rows as a table, then the growth of the costs with N per configuration."""
     header = (
         f"{'agents':>6} {'voters':>6} {'durab.':>7} {'lazy':>4} {'tls':>3} {'unc p50':>8} {'unc p99':>8} "
+        f"{'p50/fl':>6} {'p99/fl':>6} "
         f"{'con p50':>8} {'con p99':>8} "
         f"{'msg/acq':>8} {'bound':>6} {'msg/cycle':>9} {'grants/s':>9} {'con g/s':>8} {'con msg/g':>9}"
     )
@@ -48,13 +56,15 @@ def print_table(rows: Sequence[dict[str, Any]]) -> None:
             f"{r['agents']:>6} {r['voters']:>6} {r['durability']:>7} {'yes' if r.get('lazy_held') else 'no':>4} "
             f"{'yes' if r.get('tls') else 'no':>3} "
             f"{r['uncontended_ms']['p50']:>8.2f} "
-            f"{r['uncontended_ms']['p99']:>8.2f} {r['contended_ms']['p50']:>8.2f} {r['contended_ms']['p99']:>8.2f} "
+            f"{r['uncontended_ms']['p99']:>8.2f} {_floor_ratio(r, 'p50'):>6} {_floor_ratio(r, 'p99'):>6} "
+            f"{r['contended_ms']['p50']:>8.2f} {r['contended_ms']['p99']:>8.2f} "
             f"{r['messages_per_acquire']:>8.1f} {r['message_bound']:>6} {r['messages_per_cycle']:>9.1f} "
             f"{r['grants_per_s']:>9.1f} {r['contended_grants_per_s']:>8.1f} {r['contended_messages_per_grant']:>9.1f}"
         )
         if r["contended_error"]:
             print(f"       contended phase at N={r['agents']}: {r['contended_error']}")
-    print("latencies in ms (request → Granted, measured in the requesting process); msg/acq counts the")
+    print("latencies in ms (request → Granted, measured in the requesting process); p50/fl, p99/fl: uncontended")
+    print("latency / floor (one round trip + one durable commit, measured in this run); msg/acq counts the")
     print("acquisition path (req, grant, queued, inquire, relinquish, held, probe); msg/cycle adds release+ack;")
     print("bound: 2(N-1) with every agent a voter, 2K for a non-voter with a committee of K.")
     for label, group in _growth_groups(rows):
@@ -70,6 +80,19 @@ def print_table(rows: Sequence[dict[str, Any]]) -> None:
                 f"messages/acquire x{r['messages_per_acquire'] / first['messages_per_acquire']:.1f}, "
                 f"grants/s x{r['grants_per_s'] / first['grants_per_s']:.2f}"
             )
+
+
+def _floor_ratio(row: dict[str, Any], q: str) -> str:
+    ratio = row.get("floor_ratio", {}).get(q)
+    return "n/a" if ratio is None or ratio != ratio else f"{ratio:.1f}x"
+
+
+def print_baseline(baseline: Baseline) -> None:
+    """The floor's two parts and their sum."""
+    rt, commit = baseline.round_trip_ms, baseline.commit_ms
+    print(f"  floor (same run, {baseline.gap_ms:g} ms idle before each sample): raw Zenoh round trip between two "
+          f"processes p50 {rt.p50:.3f} ms (p99 {rt.p99:.3f}), durable commit p50 {commit.p50:.3f} ms "
+          f"(p99 {commit.p99:.3f}); floor = {baseline.floor_ms:.3f} ms", flush=True)
 
 
 def _growth_groups(rows: Sequence[dict[str, Any]]) -> list[tuple[str, list[dict[str, Any]]]]:
@@ -143,6 +166,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--tls", action="store_true", help="run every configuration also with mutual TLS and the "
                         "factory's access control (a fresh factory CA), beside the plain run")
+    parser.add_argument("--baseline-samples", type=int, default=500, metavar="K",
+                        help="round trips and commits measured for the floor (default 500; 0: skip the floor)")
     parser.add_argument("--json", type=Path, help="write the rows as JSON to this file")
     add_check_option(parser)
     parser.set_defaults(func=run)
@@ -165,6 +190,8 @@ def run(args: argparse.Namespace) -> int:
     durabilities = [d.strip() for d in args.durability.split(",") if d.strip()]
     if not durabilities or any(d not in ("full", "process") for d in durabilities):
         raise InputError(f"--durability {args.durability!r}: expected a comma-separated list of full, process")
+    if args.baseline_samples < 0:
+        raise InputError(f"--baseline-samples {args.baseline_samples}: a count cannot be negative")
     rows = []
     lazies = {"off": [False], "on": [True], "both": [False, True]}[args.lazy_held]
     for durability, lazy, tls in itertools.product(durabilities, lazies, [False, True] if args.tls else [False]):
@@ -175,24 +202,30 @@ def run(args: argparse.Namespace) -> int:
                 label += ", thrifty" if args.thrifty else ""
                 label += ", mutual TLS" if tls else ""
                 print(f"bench protocol: {size} agents, {label}, durability {durability} ...", flush=True)
-                rows.append(
-                    bench_one(
-                        size,
-                        samples=args.samples,
-                        contended_count=max(1, round(args.contended / size)),
-                        throughput_count=args.throughput,
-                        contended_timeout=args.contended_timeout,
-                        agent_args=[] if args.retransmit_ms is None else ["--retransmit-ms", str(args.retransmit_ms)],
-                        db_dir=args.db_dir,
-                        voters=voters,
-                        durability=durability,
-                        gap_ms=args.gap_ms,
-                        lazy_held=lazy,
-                        thrifty=args.thrifty,
-                        progress=lambda line: print(line, flush=True),
-                        tls=tls,
-                    )
+                baseline = None
+                if args.baseline_samples:  # the floor just before the row: the same machine state as the row
+                    baseline = measure_baseline(samples=args.baseline_samples, folder=args.db_dir, gap_ms=args.gap_ms)
+                    print_baseline(baseline)
+                row = bench_one(
+                    size,
+                    samples=args.samples,
+                    contended_count=max(1, round(args.contended / size)),
+                    throughput_count=args.throughput,
+                    contended_timeout=args.contended_timeout,
+                    agent_args=[] if args.retransmit_ms is None else ["--retransmit-ms", str(args.retransmit_ms)],
+                    db_dir=args.db_dir,
+                    voters=voters,
+                    durability=durability,
+                    gap_ms=args.gap_ms,
+                    lazy_held=lazy,
+                    thrifty=args.thrifty,
+                    progress=lambda line: print(line, flush=True),
+                    tls=tls,
                 )
+                if baseline is not None:
+                    row["baseline"] = baseline.as_json()
+                    row["floor_ratio"] = {q: row["uncontended_ms"][q] / baseline.floor_ms for q in ("p50", "p99")}
+                rows.append(row)
     print_table(rows)
     checks = targets(rows)
     report(checks)
@@ -207,6 +240,8 @@ def run(args: argparse.Namespace) -> int:
 
 #: The uncontended latency goal (issue 5, docs/performance.md): p50 ≤ 2 ms and p99 ≤ 10 ms.
 TARGET_P50_MS, TARGET_P99_MS = 2.0, 10.0
+#: The same goal as a ratio to the floor measured in the run (issue 14): p50 ≤ 2× and p99 ≤ 5× (round trip + commit).
+FLOOR_P50_RATIO, FLOOR_P99_RATIO = 2.0, 5.0
 
 
 def targets(rows: Sequence[dict[str, Any]]) -> list[Target]:
@@ -223,7 +258,13 @@ def row_targets(r: dict[str, Any]) -> list[Target]:
             f"{', thrifty' if r['thrifty'] else ''}")
     p50, p99 = r["uncontended_ms"]["p50"], r["uncontended_ms"]["p99"]
     per = r["messages_per_acquire"]
-    return [
+    floor = []
+    if "floor_ratio" in r:
+        for q, bound in (("p50", FLOOR_P50_RATIO), ("p99", FLOOR_P99_RATIO)):
+            ratio = r["floor_ratio"][q]
+            floor.append(Target(f"{what}: uncontended {q} ≤ {bound:g}× the floor ({r['baseline']['floor_ms']:.2f} ms)",
+                                "not measured" if ratio != ratio else f"{ratio:.2f}×", _at_most(ratio, bound)))
+    return [*floor,
         Target(f"{what}: uncontended p50 ≤ {TARGET_P50_MS:g} ms", _ms(p50), _at_most(p50, TARGET_P50_MS)),
         Target(f"{what}: uncontended p99 ≤ {TARGET_P99_MS:g} ms", _ms(p99), _at_most(p99, TARGET_P99_MS)),
         Target(f"{what}: messages per acquisition ≤ {r['message_bound']}", f"{per:.1f}",

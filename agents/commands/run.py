@@ -8,6 +8,7 @@ into FILE.jsonl and the summary JSON is the monitor's `Auditor` on that recordin
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -28,6 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the summary JSON here")
     parser.add_argument("--print-commands", action="store_true",
                         help="with --hosts: print each host's command lines (run them there) instead of running")
+    parser.add_argument("--per-process", type=int, default=1, metavar="K",
+                        help="couriers per process: K > 1 runs them K to an agent host process (one control thread "
+                             "for its couriers, each still with its own identity, session and store); default 1, one "
+                             "process per courier")
     add_fleet_options(parser)
     add_view_options(parser)
     parser.set_defaults(func=run)
@@ -44,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--print-commands: only with --hosts FILE here (`minifab up --print-commands` prints the "
                          "lines of a run on this machine)")
     spec = spec_from(args, seed=args.seed)
+    spec = dataclasses.replace(spec, per_process=args.per_process)  # checked by the launcher
     if spec.hosts is not None:  # several hosts: print each host's lines, run nothing here
         from minifab.agents.runtime.launcher import print_host_commands
 

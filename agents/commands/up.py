@@ -10,6 +10,7 @@ merged (``--record``) and the run's summary printed (``--json``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import signal
@@ -30,6 +31,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--record", metavar="FILE.jsonl", help="merged recording on exit (default: run folder)")
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the run's summary JSON on exit")
     parser.add_argument("--print-commands", action="store_true", help="print every process's command line")
+    parser.add_argument("--per-process", type=int, default=1, metavar="K",
+                        help="couriers per process: K > 1 runs them K to an agent host process (one control thread "
+                             "for its couriers, each still with its own identity, session and store); default 1, one "
+                             "process per courier")
     add_fleet_options(parser)
     add_view_options(parser)
     parser.set_defaults(func=run)
@@ -41,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from minifab.agents.runtime.scratch import remove_scratch
 
     spec = spec_from(args, seed=None if args.no_missions else args.seed)
+    spec = dataclasses.replace(spec, per_process=args.per_process)  # checked by the launcher
     stop = threading.Event()
     say = lambda line: print(line, file=sys.stderr, flush=True)  # noqa: E731
     # the monitor's progress lines only: its own summary at exit would repeat the run's (printed once, below)

@@ -181,10 +181,12 @@ def mission_source(layout: Layout, settings: AgentSettings, persisted: PhysicalS
 
 
 class Agent:
-    """One courier agent; `run` until stopped."""
+    """One courier agent; `run` until stopped. ``host``: its `runtime.host.AgentHost` (one control thread, signals,
+    stdin for all its couriers), or None: a lone agent process with its own."""
 
-    def __init__(self, settings: AgentSettings) -> None:
+    def __init__(self, settings: AgentSettings, host: Any = None) -> None:
         self.settings = settings
+        self.host = host
         self.id = check_name(settings.courier, "--id")
         if self.id not in settings.roster:
             raise InputError(f"--roster {','.join(settings.roster)}: must include this courier's --id {self.id!r}")
@@ -294,7 +296,7 @@ class Agent:
         for record in out.records:  # a release record is written before the release is sent
             self.record(record)
         runner = self.runner
-        for action in out.actions:
+        for action in out.actions if not runner.failed else ():  # the store failed: the courier stops, sends nothing
             if isinstance(action, RequestAreas):
                 areas = sorted(action.areas)
                 rid = runner.submit(areas)
@@ -334,8 +336,10 @@ class Agent:
         if state is not None:
             try:
                 save_state(self.state_file, state)
-            except OSError as error:
-                log.error("%s: cannot persist the courier's state: %s", self.state_file, error)
+            except OSError as error:  # said once (a full disk fails every period): no log flood
+                if not getattr(self, "_persist_failing", False):
+                    log.error("%s: cannot persist the courier's state: %s (said once)", self.state_file, error)
+                self._persist_failing = True
 
     async def persister(self) -> None:
         while True:
@@ -368,6 +372,8 @@ class Agent:
         if self.plant_layout is None:
             return IdealPlant(pose)
         seed = zlib.crc32(f"{self.settings.plant_seed}:{self.id}:{incarnation}".encode())
+        if self.host is not None:  # a row of the host's batched plant: the same model and noise stream
+            return self.host.control.planar_plant(self.plant_layout.plant, pose, seed)
         return PlanarPlant(pose, dt=self.settings.dt, config=self.plant_layout.plant, seed=seed)
 
     def _start_brain(self, layout: Layout, persisted: PhysicalState | None) -> tuple[CourierBrain, IdealPlant |
@@ -398,10 +404,11 @@ class Agent:
     async def run(self) -> int:
         settings = self.settings
         self.loop = asyncio.get_running_loop()
-        self.stop_event = asyncio.Event()
-        self.go = asyncio.Event()
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            self.loop.add_signal_handler(signum, self.stop_event.set)
+        self.stop_event = self.stop_event or asyncio.Event()  # a host makes both before (its stdin sets them)
+        self.go = getattr(self, "go", None) or asyncio.Event()
+        if self.host is None:
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self.loop.add_signal_handler(signum, self.stop_event.set)
         layout = self.load_layout()
         persisted = load_state(self.state_file)
         if persisted is None:  # bad input is refused before anything is opened or written
@@ -434,7 +441,7 @@ class Agent:
                  ready_s=round(process_age(), 3), cache=str(self.cache_state))
             async with asyncio.TaskGroup() as group:  # a failing task cancels the others and this body
                 self._group = group
-                if settings.stop_on_eof or settings.wait_go or settings.test_faults:
+                if self.host is None and (settings.stop_on_eof or settings.wait_go or settings.test_faults):
                     self._spawn(self._watch_stdin())
                 self._spawn(self.boot(layout, persisted))
                 self._spawn(self._watch_peers())
@@ -482,7 +489,7 @@ class Agent:
         # Freeze what start-up built (it lives as long as the process) so collections only walk newer objects.
         gc.collect()
         gc.freeze()
-        self.control.start()
+        self.host.control.attach(self.control) if self.host is not None else self.control.start()
         emit("started", self.clock.now(), courier=self.id, area=brain.area, pose=list(plant.true_x),
              held=sorted(brain.held), incarnation=incarnation, restart=persisted is not None, plant=settings.plant,
              **({"plant_margin": self.plant_layout.summary()} if self.plant_layout is not None else {}))
@@ -558,7 +565,10 @@ class Agent:
         control = self.control
         if control is not None:
             control.stop()
-            await asyncio.to_thread(control.join, 2.0)
+            if self.host is not None:  # the host's thread drops it at its next period
+                await asyncio.to_thread(control.finished.wait, 2.0)
+            else:
+                await asyncio.to_thread(control.join, 2.0)
         await asyncio.sleep(0)
 
     async def shutdown(self) -> None:

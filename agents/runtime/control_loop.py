@@ -34,7 +34,7 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -163,10 +163,17 @@ class ControlLoop(threading.Thread):
         self._j = 0  # the plant's state is at period boundary j of the run's clock (t = j·dt)
         self._grid: list[rec.State] = []  # state records of the grid instants passed since the last tick
         self.latest: tuple[PhysicalState, Any] | None = None  # (state, active certificate), swapped every tick
+        self.finished = threading.Event()  # set once no thread steps this loop any more (its own or a host's)
+        self._last_overrun_record = -math.inf
         self._snapshot()
 
     def stop(self) -> None:
         self._halt.set()
+
+    @property
+    def halted(self) -> bool:
+        """Whether `stop` was called."""
+        return self._halt.is_set()
 
     # --- physical state -----------------------------------------------------------------------------------
     def _snapshot(self, t: float | None = None) -> PhysicalState:
@@ -214,6 +221,51 @@ class ControlLoop(threading.Thread):
         except Exception:  # never leave the courier without a loop silently
             log.exception("control loop of %s crashed", self.brain.id)
             self.post("crashed", None)
+        finally:
+            self.finished.set()
+
+    def begin(self, k: int) -> None:
+        """Start at period boundary k of the run's clock (t = k·dt): the plant's state is there; hand over the
+        brain's first output."""
+        self._j = k
+        if self._first is not None:
+            self._emit(self._first, self.clock())
+            self._first = None
+
+    def account(self, elapsed: int, lateness: float) -> None:
+        """Count ``elapsed`` periods since the last tick (more than one: missed periods, overruns) and the tick's
+        lateness after its deadline."""
+        stats = self.stats
+        if elapsed > 1:
+            stats.overruns += elapsed - 1
+            stats.late_ticks += 1
+        if lateness > stats.max_lateness_s:
+            stats.max_lateness_s = lateness
+        stats.periods += elapsed
+
+    def step(self, k: int, plant_spent: float) -> None:
+        """The tick at period boundary k, after the plant was advanced there (``plant_spent`` s): the brain, the
+        test-only delay, the timing counters and, once a second, an overrun record."""
+        mono = time.monotonic
+        stepped = mono()
+        t = self.clock()
+        self._tick(t, k)
+        if self.faults is not None:
+            self.faults.delay()
+        spent = mono() - stepped
+        stats = self.stats
+        stats.ticks += 1
+        stats.step_total_s += spent
+        stats.plant_total_s += plant_spent
+        if spent > stats.max_step_s:
+            stats.max_step_s = spent
+        if plant_spent > stats.max_plant_s:
+            stats.max_plant_s = plant_spent
+        if spent + plant_spent > stats.max_tick_s:
+            stats.max_tick_s = spent + plant_spent
+        if t - self._last_overrun_record >= OVERRUN_EVERY:
+            self._last_overrun_record = t
+            self.post("records", [rec.Overrun(t, self.brain.id, stats.overruns, stats.periods)])
 
     def _run(self) -> None:
         dt = self.dt
@@ -224,12 +276,7 @@ class ControlLoop(threading.Thread):
         t_now = self.clock()
         start = now - t_now
         k = math.floor(t_now / dt)
-        self._j = k
-        last_overrun_record = -math.inf
-        stats = self.stats
-        if self._first is not None:
-            self._emit(self._first, self.clock())
-            self._first = None
+        self.begin(k)
         while not self._halt.is_set():
             deadline = start + (k + 1) * dt
             now = mono()
@@ -237,81 +284,76 @@ class ControlLoop(threading.Thread):
                 time.sleep(deadline - now)
                 now = mono()
             # Periods elapsed since tick k: normally 1; more means missed periods (overruns).
-            elapsed = math.floor((now - start) / dt) - k
-            if elapsed < 1:
-                elapsed = 1
-            lateness = now - deadline
-            if elapsed > 1:
-                stats.overruns += elapsed - 1
-                stats.late_ticks += 1
-            if lateness > stats.max_lateness_s:
-                stats.max_lateness_s = lateness
-            stats.periods += elapsed
+            elapsed = max(1, math.floor((now - start) / dt) - k)
+            self.account(elapsed, now - deadline)
             began = mono()
             self.advance(elapsed)
             k += elapsed
-            stepped = mono()
-            t = self.clock()
-            self._tick(t, k)
-            if self.faults is not None:
-                self.faults.delay()
-            done = mono()
-            spent, plant_spent = done - stepped, stepped - began
-            stats.ticks += 1
-            stats.step_total_s += spent
-            stats.plant_total_s += plant_spent
-            if spent > stats.max_step_s:
-                stats.max_step_s = spent
-            if plant_spent > stats.max_plant_s:
-                stats.max_plant_s = plant_spent
-            if done - began > stats.max_tick_s:
-                stats.max_tick_s = done - began
-            if t - last_overrun_record >= OVERRUN_EVERY:
-                last_overrun_record = t
-                self.post("records", [rec.Overrun(t, self.brain.id, stats.overruns, stats.periods)])
+            self.step(k, mono() - began)
 
     def advance(self, elapsed: int) -> None:
-        """The drive over ``elapsed`` periods since the last tick: the last command held (ZOH) for up to
-        1 + `WATCHDOG_PERIODS` periods, then the watchdog's safety stop over the rest."""
+        """The drive over ``elapsed`` periods since the last tick (`drive`), on this loop's own plant."""
+        plant, dt = self.plant, self.dt
+        for u, mode in self.drive(elapsed):
+            plant.advance(u, dt)
+            self.passed(mode)
+        self.flush_grid()
+
+    def drive(self, elapsed: int) -> Iterator[tuple[Any, str | int]]:
+        """The command of each of the ``elapsed`` periods since the last tick, with the mode a state record shows:
+        the last command held (ZOH) for up to 1 + `WATCHDOG_PERIODS` periods, then the watchdog's safety stop over
+        the rest. The caller advances the plant one period after each command, then calls `passed`."""
         hold = 1 + WATCHDOG_PERIODS
+        for _ in range(min(elapsed, hold)):
+            yield self._u, self._mode
         if elapsed > hold:
-            self._hold(self._u, hold)
-            self._drive_stop(elapsed - hold)
-        else:
-            self._hold(self._u, elapsed)
-        if self._grid:  # the state records of the grid instants passed, before the tick's own records (t order)
+            yield from self._stop_commands(elapsed - hold)
+
+    @property
+    def held(self) -> tuple[Any, str | int]:
+        """The command the drive holds now (the last tick's) and the mode a state record shows for it: what
+        `drive` yields for the first 1 + `WATCHDOG_PERIODS` periods."""
+        return self._u, self._mode
+
+    def passed(self, mode: str | int) -> None:
+        """The plant reached the next period boundary: at a state-grid boundary, queue the simulated truth there
+        (what the monitor audits) as a state record showing ``mode``."""
+        self._j += 1
+        if self._j % STATE_EVERY == 0:
+            plant = self.plant
+            self._grid.append(self.brain.state_record(round(self._j * self.dt, 9), plant.true_x, plant.true_v,
+                                                      mode))
+
+    def flush_grid(self) -> None:
+        """Hand over the state records of the grid instants passed, before the tick's own records (t order)."""
+        if self._grid:
             self.post("records", self._grid)
             self._grid = []
 
-    def _hold(self, u, periods: int, mode: str | int | None = None) -> None:
-        """The plant under command u over ``periods`` periods, split at the state grid: the simulated truth at
-        every grid boundary passed is queued as a state record (``mode``: the controller mode it shows)."""
-        plant, dt = self.plant, self.dt
-        while periods > 0:
-            n = min(periods, STATE_EVERY - self._j % STATE_EVERY)
-            plant.advance(u, n * dt)
-            self._j += n
-            periods -= n
-            if self._j % STATE_EVERY == 0:  # the simulated truth: what the monitor audits
-                t = round(self._j * dt, 9)
-                self._grid.append(self.brain.state_record(t, plant.true_x, plant.true_v,
-                                                          self._mode if mode is None else mode))
-
     def _drive_stop(self, periods: int) -> None:
+        """The watchdog's safety stop (`_stop_commands`) over ``periods`` periods on this loop's own plant."""
+        plant, dt = self.plant, self.dt
+        for u, mode in self._stop_commands(periods):
+            plant.advance(u, dt)
+            self.passed(mode)
+
+    def _stop_commands(self, periods: int) -> Iterator[tuple[Any, str]]:
         """The drive's watchdog: no new command for `WATCHDOG_PERIODS` periods, so it runs the safety stop Φ_S of
         the active area (a stop inside that area's domain, `minifab.control.stop`) over the missed periods, period
         by period on the sensed state. Only on an exact plant (the estimate is the truth) does it snap a stopped
         courier's velocity to zero and hold; on the planar plant it keeps commanding the stop (noise-level u)."""
         self.stats.watchdog_stops += 1
+        self._u = (0.0, 0.0, 0.0)  # after the stall the next tick's brain commands afresh
         brain = self.brain
         leg = brain.current_leg
         # The active controller's area: the leg's while travelling; while dwelling (or idle at a goal) the brain's
         # controller still holds the last goal (its feedback must not be held over a long stall either).
         certificate = leg.certificate if leg is not None else getattr(brain.controller, "certificate", None)
         plant = self.plant
+        zero = (0.0, 0.0, 0.0)
         if certificate is None:  # no active controller: nothing commanded
-            self._u = (0.0, 0.0, 0.0)
-            self._hold(self._u, periods, "s")
+            for _ in range(periods):
+                yield zero, "s"
             return
         stopper = self._stoppers.get(id(certificate))
         if stopper is None:
@@ -322,10 +364,10 @@ class ControlLoop(threading.Thread):
             if plan is None or (plant.exact and abs(v[0]) + abs(v[1]) + abs(v[2]) < 1e-7):
                 if plan is not None:
                     plant.v = [0.0, 0.0, 0.0]
-                self._hold((0.0, 0.0, 0.0), periods - done, "s")
-                break
-            self._hold(stopper.command(plan, v), 1, "s")
-        self._u = (0.0, 0.0, 0.0)
+                for _ in range(periods - done):
+                    yield zero, "s"
+                return
+            yield stopper.command(plan, v), "s"
 
     def _tick(self, t: float, k: int) -> None:
         brain = self.brain

@@ -1,5 +1,5 @@
 """Test-only faults of one courier agent (`minifab agent --test-faults`, docs/testing.md): a broken drive that carries
-the courier out of the areas it holds, and a slow control loop.
+the courier out of the areas it holds, a slow control loop, and a crash of the control loop.
 
 Faults are reachable only from the process that started the agent: with ``--test-faults`` the agent reads lines
 ``fault ...`` from its stdin (the launcher's pipe); there is no Zenoh key for them, so nothing on the network can
@@ -10,7 +10,10 @@ inject one. Without the flag such lines are ignored (and logged). The lines:
   leaving its held areas, which the monitor must report as an area violation;
 * ``fault slow MS`` — every control tick takes MS milliseconds longer (the drive watchdog brakes over the missed
   periods, as on an overloaded machine); ``fault slow 0`` ends it;
-* ``fault clear`` — both faults end (after a drive-out the brain takes over again from wherever the courier is).
+* ``fault crash`` — the next control tick raises outside the brain's guard: the courier's control loop stops and its
+  agent ends (in an agent host, that courier alone: `runtime.host`);
+* ``fault clear`` — the drive and slow faults end (after a drive-out the brain takes over again from wherever the
+  courier is).
 
 `Faults` is written by the asyncio thread (`Faults.apply`) and read by the control thread (`Faults.delay`,
 `Faults.command`): each fault is one attribute holding an immutable value, swapped atomically.
@@ -60,10 +63,10 @@ def parse_fault(line: str) -> tuple[str, Any]:
             return kind, DriveOut(dx / norm, dy / norm, distance)
     elif kind == "slow" and numbers is not None and len(numbers) == 1 and 0 <= numbers[0] <= 1000:
         return kind, numbers[0] / 1000.0
-    elif kind == "clear" and not args:
+    elif kind in ("clear", "crash") and not args:
         return kind, None
     raise InputError(f"stdin line 'fault {line}': expected 'fault drive-out DX DY DISTANCE' (a non-zero direction, "
-                     "DISTANCE > 0 m), 'fault slow MS' (0-1000 ms) or 'fault clear'")
+                     "DISTANCE > 0 m), 'fault slow MS' (0-1000 ms), 'fault crash' or 'fault clear'")
 
 
 class Faults:
@@ -72,6 +75,7 @@ class Faults:
     def __init__(self) -> None:
         self.slow_s = 0.0
         self.drive: DriveOut | None = None
+        self.crash = False
         self._target: tuple[float, float, float] | None = None  # control thread only
 
     def apply(self, line: str) -> dict[str, Any]:
@@ -82,6 +86,8 @@ class Faults:
             self.drive = value
         elif kind == "slow":
             self.slow_s = value
+        elif kind == "crash":
+            self.crash = True
         else:
             self.drive, self.slow_s = None, 0.0
         return {"kind": kind, "slow_ms": round(self.slow_s * 1000.0, 3), "drive_out": self.drive is not None}
@@ -94,6 +100,8 @@ class Faults:
 
     def command(self, u: tuple[float, float, float], x, v) -> tuple[float, float, float]:
         """Control thread, every tick: the drive's command — the controller's ``u``, or the broken drive's."""
+        if self.crash:
+            raise RuntimeError("test-only fault: the control loop crashes")
         drive = self.drive
         if drive is None:
             self._target = None

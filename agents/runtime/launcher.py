@@ -1,4 +1,5 @@
-"""Launch a factory on this machine: N courier agents and a monitor, each its own process (docs/agents.md).
+"""Launch a factory on this machine: N courier agents and a monitor, each its own process (docs/agents.md), or
+with ``per_process`` K > 1 the couriers K to an agent host process (`runtime.host`, ``minifab host``).
 
 Networking: peer to peer with explicit endpoints and multicast scouting off. Every process listens on
 ``tcp/HOST:PORT_i`` and connects to every other process's endpoint (a full mesh: Zenoh 1.x peers do not relay for
@@ -10,6 +11,11 @@ their own session (Ctrl-C reaches the launcher only, which then stops them in or
 SIGKILL for stragglers), keeps each one's stdin open (agents run with ``--stop-on-eof``, so they also stop if the
 launcher dies) and reads their JSON life-cycle lines (`seen`, `wait_for`). The processes themselves are a
 `supervisor.Supervisor`'s children.
+
+Hosted couriers (``per_process`` > 1): processes ``host1``, ``host2``, ... each run K couriers (the last one the
+rest), every courier still with its own endpoint, identity, store and recording. The methods that take a courier
+(`seen`, `kill`, `restart`, `alive`, `stop`, ...) act on the process that hosts it and see that courier's lines
+only: killing or restarting a courier kills or restarts its whole host (the crash of each of its couriers).
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from typing import Any
 
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import courier_ids, start_places
-from minifab.agents.runtime.agent import agent_command
+from minifab.agents.runtime.agent import AgentSettings, agent_command
 from minifab.agents.runtime.defaults import DEFAULT_PLANT
 from minifab.agents.runtime.hosts import MONITOR, HostsPlan
 from minifab.agents.runtime.supervisor import EXITED, Child, ChildExited, Supervisor
@@ -77,6 +83,7 @@ class FleetSpec:
     mode: str | None = None  # every process's --mode (peer, client: then they neither listen nor list each other)
     hosts: HostsPlan | None = None  # which host runs each process (`runtime.hosts`; the commands are printed)
     tls: Path | None = None  # the factory PKI folder (`minifab pki init`): mutual TLS, identity folder tls/<name> each
+    per_process: int = 1  # couriers per process: 1 each (the default); K > 1: agent hosts of K (`runtime.host`)
 
 
 def start_spec(place: Any) -> str:
@@ -99,6 +106,8 @@ class Fleet:
         self.startup: dict[str, Any] = {}
         if spec.couriers < 1:
             raise InputError(f"--couriers {spec.couriers}: must be at least 1")
+        if spec.per_process < 1 or (spec.per_process > 1 and spec.hosts is not None):
+            raise InputError(f"--per-process {spec.per_process}: must be at least 1 (and 1 with --hosts)")
         if spec.mode == "client" and spec.zenoh_config is None:
             raise InputError("--mode client: clients reach each other only through a router; give --zenoh-config "
                              "FILE whose connect/endpoints name it (docs/deployment.md)")
@@ -135,8 +144,16 @@ class Fleet:
             self.starts = {c: start_spec(p) for c, p in zip(self.ids, places, strict=True)}
         self.t0 = time.time()
         self.procs: dict[str, Child] = self.supervisor.children
-        for index, cid in enumerate(self.ids):
-            self.supervisor.add(cid, self._agent_cmd(index, cid), self.workdir / f"{cid}.log")
+        #: The process that runs each courier (itself, or its agent host ``hostN``).
+        self.process_of: dict[str, str] = {cid: cid for cid in self.ids}
+        k = spec.per_process
+        if k == 1:
+            for index, cid in enumerate(self.ids):
+                self.supervisor.add(cid, self._agent_cmd(index, cid), self.workdir / f"{cid}.log")
+        for number, first in enumerate(range(0, len(self.ids) if k > 1 else 0, k), 1):
+            name, members = f"host{number}", self.ids[first:first + k]
+            self.process_of.update(dict.fromkeys(members, name))
+            self.supervisor.add(name, self._host_cmd(name, first, members), self.workdir / f"{name}.log")
         if spec.monitor:
             self.supervisor.add("monitor", self._monitor_cmd(), self.workdir / "monitor.log")
 
@@ -173,6 +190,41 @@ class Fleet:
                              plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
                              gossip=spec.gossip, zenoh_args=[*self._zenoh_args(), *self._tls_args(cid)],
                              cache=self.cache)
+
+    def _host_cmd(self, name: str, first: int, members: Sequence[str]) -> list[str]:
+        """The command line of agent host ``name`` (couriers ``members``, the first at index ``first``): its spec
+        file, with each courier's settings as `_agent_cmd` would pass them to a lone agent."""
+        from minifab.agents.runtime.host import settings_json, write_spec
+        from minifab.protocol.zenoh_config import SessionSettings, file_mode
+
+        spec = self.spec
+        couriers = []
+        for index, cid in enumerate(members, first):
+            argv = self._agent_cmd(index, cid)
+            listen = [argv[i + 1] for i, a in enumerate(argv) if a == "--listen"]
+            connect = [argv[i + 1] for i, a in enumerate(argv) if a == "--connect"]
+            mode = spec.mode or file_mode(spec.zenoh_config) or "peer"
+            missions = spec.missions.get(cid, ()) if spec.missions is not None else None
+            settings = AgentSettings(
+                layout=spec.layout, courier=cid, roster=tuple(self.ids), start=self.starts[cid], db=self.db(cid),
+                record=self.recording(cid), factory=self.factory, t0=self.t0, stop_on_eof=True, wait_go=True,
+                session=SessionSettings(listen=tuple(listen), connect=tuple(connect), mode=mode,
+                                        gossip_scouting=spec.gossip, config_file=spec.zenoh_config),
+                missions=tuple(missions) if missions is not None else None,
+                seed=spec.seed if spec.missions is None else None, stats_every=spec.stats_every,
+                realtime=spec.realtime, plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
+                cache=self.cache)
+            couriers.append(settings_json(settings, tls_folder=self.identities.get(cid)))
+        path = write_spec(self.workdir / f"{name}.json", couriers, realtime=spec.realtime)
+        return [sys.executable, "-m", "minifab.agents", "host", str(path)]
+
+    def proc(self, name: str) -> Child:
+        """The process of ``name``: a courier's (itself or its host), the monitor, or a host by its name."""
+        return self.procs[self.process_of.get(name, name)]
+
+    def hosted(self, name: str) -> bool:
+        """Whether courier ``name`` shares its process (an agent host) with others."""
+        return self.process_of.get(name, name) != name
 
     def _issue_identities(self) -> dict[str, Path]:
         """With ``spec.tls``: every process's identity folder (issued now if missing), endpoints made ``tls/``."""
@@ -220,7 +272,7 @@ class Fleet:
     # --- processes ----------------------------------------------------------------------------------------
     def spawn(self, name: str) -> None:
         """Start a new life of one process (RuntimeError if it still runs)."""
-        self.procs[name].spawn()
+        self.proc(name).spawn()
 
     def _say(self, line: str) -> None:
         if self.progress is not None:
@@ -269,20 +321,20 @@ class Fleet:
 
     def send(self, name: str, line: str) -> None:
         """One line to a running process's stdin (nothing if it does not run)."""
-        self.procs[name].try_send(line)
+        self.proc(name).try_send(line)
 
     def go(self, timeout: float = 180.0) -> None:
         """The start gate: once every courier holds its start area, let them all move."""
         def placed() -> bool:
             for cid in self.ids:
-                if not self.seen(cid, "placed") and self.seen(cid, EXITED, self.procs[cid].lives):
+                if not self.seen(cid, "placed") and self.seen(cid, EXITED, self.proc(cid).lives):
                     raise ChildExited(f"{cid} exited before it held its start area (run folder {self.workdir}); "
-                                      f"stderr: {self.procs[cid].log_tail()}")
+                                      f"stderr: {self.proc(cid).log_tail()}")
             return all(self.seen(c, "placed") for c in self.ids)
 
         self.wait_for(placed, timeout, "every courier to hold its start area")
-        for cid in self.ids:
-            self.send(cid, "go")
+        for name in dict.fromkeys(self.process_of[c] for c in self.ids):
+            self.send(name, "go")
         self.wait_started(timeout)
         self.startup["all_running_s"] = round(time.monotonic() - self.launched, 3)
         ready = [e["ready_s"] for c in self.ids for e in self.seen(c, "ready") if "ready_s" in e]
@@ -296,12 +348,17 @@ class Fleet:
         self.send(name, "go")  # only used if it died before it ever started
 
     def kill(self, name: str) -> None:
-        """SIGKILL one process (crash test): no clean shutdown at all."""
-        self.procs[name].kill()
+        """SIGKILL one process (crash test): no clean shutdown at all (a hosted courier's: its whole host)."""
+        self.proc(name).kill()
 
     def seen(self, name: str, event: str, life: int | None = None) -> list[dict]:
-        """The ``event`` lines of one process (of one life, if given)."""
-        return self.procs[name].select(lambda e: e["event"] == event and (life is None or e["life"] == life))
+        """The ``event`` lines of one process (of one life, if given); of a hosted courier, its own lines (and its
+        host's ``exited``; a ``courier_exit`` of it counts as its ``exited``)."""
+        if not self.hosted(name):
+            return self.proc(name).select(lambda e: e["event"] == event and (life is None or e["life"] == life))
+        events = (event, "courier_exit") if event == EXITED else (event,)
+        return self.proc(name).select(lambda e: e["event"] in events and (life is None or e["life"] == life)
+                                      and e.get("courier", name) == name)
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str = "condition") -> None:
         """Block until ``predicate()`` holds, re-checked on every event line of any process; TimeoutError,
@@ -321,7 +378,7 @@ class Fleet:
     def wait_started(self, timeout: float = 120.0, names: Sequence[str] | None = None) -> None:
         """Every agent of ``names`` (default: all) reported ``started`` in its current life."""
         names = list(names or self.ids)
-        self.wait_for(lambda: all(self.seen(n, "started", self.procs[n].lives) for n in names), timeout,
+        self.wait_for(lambda: all(self.seen(n, "started", self.proc(n).lives) for n in names), timeout,
                       f"agents {', '.join(names)} to start")
 
     def missions_done(self, name: str) -> int:
@@ -330,12 +387,14 @@ class Fleet:
         return max(done, default=0)
 
     def alive(self, name: str) -> bool:
-        """Whether the process runs now."""
-        return self.procs[name].alive()
+        """Whether the process runs now (a hosted courier: its host, and it has not ended alone)."""
+        return self.proc(name).alive() and not (self.hosted(name) and
+                                                self.seen(name, "courier_exit", self.proc(name).lives))
 
     def stop(self, names: Sequence[str] | None = None, grace: float = STOP_GRACE) -> dict[str, int | None]:
-        """SIGTERM (agents first, the monitor last), wait, SIGKILL stragglers; return exit codes."""
+        """SIGTERM (agents first, the monitor last), wait, SIGKILL stragglers; return exit codes (by process)."""
         order = list(names) if names is not None else [*self.ids, *(["monitor"] if "monitor" in self.procs else [])]
+        order = list(dict.fromkeys(self.process_of.get(n, n) for n in order))
         codes: dict[str, int | None] = {}
         for group in ([n for n in order if n != "monitor"], [n for n in order if n == "monitor"]):
             codes.update(self.supervisor.stop(group, grace))

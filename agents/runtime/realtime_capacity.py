@@ -1,11 +1,15 @@
-"""Real-time capacity: the largest fleet of agent processes this machine runs with under 1 % control-loop overruns.
+"""Real-time capacity: the largest fleet of courier agents this machine runs with under 1 % control-loop overruns.
 
-For each fleet size N (ascending) it launches N real agent processes (a full Zenoh mesh on loopback, the same as
+For each fleet size N (ascending) it launches N real agents (a full Zenoh mesh on loopback, the same as
 `minifab run`, without the monitor) with random lifelong missions, lets them run ``seconds`` after the start gate,
 stops them and sums their control-loop counters (`control_loop.LoopStats`: a period is an overrun when the loop did
 not run in it). N passes when overruns / periods < ``threshold`` over all agents. The answer is the largest passing N
-below the first failing one. Layout: the one given if it seats N couriers, else the bundled minifactory (the figure
-is about CPU, not floor space). Used by `minifab bench realtime` and `minifab bench fleet`.
+below the first failing one. Two ways to run them (`realtime_bench`'s ``per_process``): one process per courier
+(``1``), or K couriers per agent host process (`runtime.host`: one control thread, the planar plants batched).
+
+Layout: the one given if it seats 2·N couriers, else a generated square checkerboard grid (`layouts.generators`)
+that does (written to ``workdir``), so every size drives lifelong missions with room to pass. Used by
+`minifab bench realtime` and `minifab bench fleet`.
 """
 
 from __future__ import annotations
@@ -20,12 +24,15 @@ from minifab.agents.planning.missions import start_places
 from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.agents.runtime.launcher import Fleet, FleetSpec
 from minifab.layouts.conflicts import conflict_relation
-from minifab.layouts.loader import bundled_layout, load_layout
+from minifab.layouts.generators import grid_toml
+from minifab.layouts.loader import load_layout
 
-SIZES = (1, 2, 4, 6, 8, 12, 16)
-
-
+SIZES = (1, 2, 4, 6, 8, 12, 16, 24, 32)
 THRESHOLD = 0.01
+#: Couriers per agent host process in the hosted runs (`minifab bench realtime --per-process`).
+PER_PROCESS = 8
+#: Seats a layout must offer per courier of the run (room to pass on lifelong missions).
+ROOM = 2
 
 
 def seats(layout_path: Path, count: int) -> bool:
@@ -37,9 +44,28 @@ def seats(layout_path: Path, count: int) -> bool:
     return True
 
 
-def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, seed: int = 0) -> dict[str, Any]:
-    """Run ``count`` agents for ``seconds`` of missions; their summed control-loop counters."""
-    spec = FleetSpec(layout=layout_path, couriers=count, seed=seed, monitor=False, realtime=realtime)
+def grid_for(count: int, workdir: Path) -> Path:
+    """The smallest square checkerboard grid (side ≥ 4) that seats ``ROOM``·count couriers, written to workdir."""
+    side = 4
+    while True:
+        path = workdir / f"grid-{side}x{side}.toml"
+        if not path.exists():
+            workdir.mkdir(parents=True, exist_ok=True)
+            path.write_text(grid_toml(side, side), encoding="utf-8")
+        if seats(path, ROOM * count) or side >= 40:
+            return path
+        side += 2
+
+
+def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, seed: int = 0,
+            per_process: int = 1) -> dict[str, Any]:
+    """Run ``count`` agents (``per_process`` to a process) for ``seconds`` of missions; their summed control-loop
+    counters, the missions done and the audit of the run."""
+    from minifab.agents.monitor.auditor import AuditSettings
+    from minifab.agents.monitor.report import audit_files
+
+    spec = FleetSpec(layout=layout_path, couriers=count, seed=seed, monitor=False, realtime=realtime,
+                     per_process=min(per_process, count))
     fleet = Fleet(spec)
     load_before = os.getloadavg()[0]
     with fleet:
@@ -47,48 +73,64 @@ def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, see
         began = time.monotonic()
         fleet.wait_for(lambda: time.monotonic() - began >= seconds, seconds + 5, "the measurement window")
         codes = fleet.stop()
+    merged = fleet.workdir / "run.jsonl"
+    try:
+        fleet.merge(merged)
+        summary, _ = audit_files([str(merged)], str(layout_path), AuditSettings())
+        audit = {k: summary.get(k) for k in ("clean", "collisions", "area_violations", "reservation_overlaps")}
+    except Exception as error:  # an unreadable recording is an unclean run, said so
+        audit = {"clean": False, "error": str(error)}
     stats = fleet.loop_stats()
     lives = [life for cid in fleet.ids for life in stats[cid]]
     total = stats["total"]
     worst = max((life["overrun_fraction"] for life in lives), default=None)
     return {
-        "agents": count, "layout": str(layout_path), "seconds": seconds,
+        "agents": count, "per_process": spec.per_process, "processes": len(fleet.procs), "layout": str(layout_path),
+        "seconds": seconds, "audit": audit,
         "overruns": total["overruns"], "periods": total["periods"], "overrun_fraction": total["overrun_fraction"],
         "worst_agent_overrun_fraction": worst,
         "max_lateness_ms": max((life["max_lateness_ms"] for life in lives), default=None),
-        "mean_step_us": round(sum(life["mean_step_us"] or 0 for life in lives) / len(lives), 1) if lives else None,
+        **{key: round(sum(life[key] or 0 for life in lives) / len(lives), 1) if lives else None
+           for key in ("mean_step_us", "mean_plant_us", "mean_tick_us")},  # per courier and tick (µs)
         "watchdog_stops": sum(life["watchdog_stops"] for life in lives),
         "missions_done": sum(fleet.missions_done(c) for c in fleet.ids),
         "scheduling": sorted({life.get("scheduling", "?") for life in lives}),
         "clean_exits": all(code == 0 for code in codes.values()), "load_average_1min_before": round(load_before, 2),
         "reported_by": len(lives),
+        "missions_per_courier_min": round(sum(fleet.missions_done(c) for c in fleet.ids) / count / seconds * 60, 2),
     }
 
 
 def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: float = 15.0,
-                   threshold: float = THRESHOLD, realtime: int = DEFAULT_REALTIME,
-                   progress=print) -> dict[str, Any]:
-    """Rows for each size until the first failing one; ``max_agents`` = the largest passing size below it."""
-    default = bundled_layout("minifactory")
+                   threshold: float = THRESHOLD, realtime: int = DEFAULT_REALTIME, per_process: int = 1,
+                   workdir: Path | None = None, progress=print) -> dict[str, Any]:
+    """Rows for each size until the first failing one; ``max_agents`` = the largest passing size below it.
+    ``per_process``: couriers per process (1: a process each); ``workdir``: where generated layouts go."""
+    import tempfile
+
+    workdir = Path(workdir) if workdir is not None else Path(tempfile.gettempdir()) / "minifab-bench-realtime"
     rows: list[dict[str, Any]] = []
     best = 0
     for count in sorted(sizes):
-        path = Path(layout_path) if layout_path is not None and seats(Path(layout_path), count) else default
-        row = measure(path, count, seconds, realtime=realtime)
+        given = Path(layout_path) if layout_path is not None else None
+        path = given if given is not None and seats(given, ROOM * count) else grid_for(count, workdir)
+        row = measure(path, count, seconds, realtime=realtime, per_process=per_process)
         row["passes"] = row["overrun_fraction"] is not None and row["overrun_fraction"] < threshold \
             and row["reported_by"] == count
         rows.append(row)
         if progress is not None:
             fraction = row["overrun_fraction"]
-            progress(f"{count:3d} agents: {100 * (fraction or 0):.3f} % overruns ({row['overruns']} of "
-                     f"{row['periods']} periods; worst agent {100 * (row['worst_agent_overrun_fraction'] or 0):.3f} "
-                     f"%, max lateness {row['max_lateness_ms']} ms, {row['watchdog_stops']} watchdog stops), "
-                     f"{row['missions_done']} missions, {', '.join(row['scheduling'])}, load before "
-                     f"{row['load_average_1min_before']} -> {'pass' if row['passes'] else 'FAIL'}")
+            progress(f"{count:3d} agents in {row['processes']} processes: {100 * (fraction or 0):.3f} % overruns "
+                     f"({row['overruns']} of {row['periods']} periods; worst agent "
+                     f"{100 * (row['worst_agent_overrun_fraction'] or 0):.3f} %, max lateness "
+                     f"{row['max_lateness_ms']} ms, {row['watchdog_stops']} watchdog stops), {row['missions_done']} "
+                     f"missions ({row['missions_per_courier_min']}/courier/min), audit "
+                     f"{'clean' if row['audit'].get('clean') else 'NOT clean'}, {', '.join(row['scheduling'])}, "
+                     f"load before {row['load_average_1min_before']} -> {'pass' if row['passes'] else 'FAIL'}")
         if not row["passes"]:
             break
         best = count
     passing = [r for r in rows if r["agents"] == best]
-    return {"max_agents": best, "threshold": threshold, "control_period_s": 1e-3,
+    return {"max_agents": best, "threshold": threshold, "control_period_s": 1e-3, "per_process": per_process,
             "overrun_fraction": passing[0]["overrun_fraction"] if passing else None,
             "realtime_priority": realtime, "cpus": os.cpu_count(), "rows": rows}
