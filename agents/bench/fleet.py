@@ -6,8 +6,12 @@ same mission seed. Sizes the layout cannot seat (every courier holds its start a
 other) are reported as such. The real-time figure of issue 6 ("the largest number of agents this machine runs in real
 time with under 1 % control-loop overruns") comes from `minifab.agents.runtime.realtime_capacity` (skip it with
 ``--no-realtime``). ``--seeds K`` runs K seeds per size and adds their mean (``means``: throughput, bound,
-efficiency, deadlocks, ``lowest_vs_mean``); ``--blocks`` runs the brain's block reservation (issue 16). Each row
-carries ``deadlocks_detected`` / ``deadlocks_resolved``, ``wait_p50_s`` / ``wait_p99_s`` and ``efficiency``.
+efficiency, deadlocks, ``lowest_vs_mean``); ``--blocks`` runs the brain's block reservation and ``--avoid-cycles``
+its cycle avoidance (issue 16, `minifab.agents.brain.policy`). Each row
+carries ``deadlocks_detected`` / ``deadlocks_resolved`` (the safety net's uses), ``cycles_avoided`` (requests the
+policy did not make because they would have closed a wait-for cycle), ``wait_p50_s`` / ``wait_p99_s`` and
+``efficiency``. ``--plot OUT.png`` draws missions per minute against couriers beside the bound, with the layouts of
+earlier ``--json`` results given to ``--plot-with`` (`minifab.agents.fleet.throughput_plot`).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from pathlib import Path
 from minifab.agents.brain.config import BrainConfig
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.agents.fleet.throughput_plot import throughput_figure
 from minifab.agents.planning.missions import RandomMissions, start_places
 from minifab.agents.progress import progress_bar
 from minifab.agents.runtime.realtime_capacity import realtime_bench
@@ -51,9 +56,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="run seeds SEED … SEED+K-1 per fleet size and report their mean (default 1)")
     parser.add_argument("--blocks", action="store_true",
                         help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
+    parser.add_argument("--avoid-cycles", action="store_true",
+                        help="make no request that closes a known wait-for cycle (BrainConfig.avoid_cycles)")
     parser.add_argument("--no-realtime", action="store_true", help="skip the real-time capacity figure")
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
+    parser.add_argument("--plot", metavar="OUT.png",
+                        help="draw missions per minute against couriers beside the no-contention bound")
+    parser.add_argument("--plot-with", nargs="+", default=[], metavar="RUN.json",
+                        help="with --plot: also draw these earlier --json results (e.g. the other layouts)")
     add_check_option(parser)
     parser.set_defaults(func=run)
 
@@ -81,7 +92,7 @@ def bench_row(layout, count: int, seconds: float, seed: int, brain: BrainConfig 
         "throughput_per_min": fleet["throughput_per_min"], "no_contention_per_min": round(alone, 4),
         "efficiency": round(fleet["throughput_per_min"] / alone, 4) if alone else None,
         "missions_completed": fleet["missions_completed"], "deadlocks_detected": fleet["deadlocks_detected"],
-        "deadlocks_resolved": fleet["deadlocks_resolved"],
+        "deadlocks_resolved": fleet["deadlocks_resolved"], "cycles_avoided": fleet["brain"]["avoided"],
         "wait_p50_s": None if latency["p50"] is None else round(latency["p50"] / 1000.0, 6),
         "wait_p99_s": None if latency["p99"] is None else round(latency["p99"] / 1000.0, 6),
         "longest_wait_s": fleet["longest_wait_s"],
@@ -110,9 +121,25 @@ def _grid_layout(spec: str, folder: Path):
     return load_layout(path)
 
 
+def _earlier_results(paths: list[str]) -> list[dict]:
+    """The ``--plot-with`` results (earlier ``--json`` outputs), checked enough to draw."""
+    results = []
+    for name in paths:
+        try:
+            result = json.loads(Path(name).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise InputError(f"bench fleet: --plot-with {name}: not a readable bench fleet JSON ({error})") from None
+        if not isinstance(result, dict) or not isinstance(result.get("virtual_time"), list):
+            raise InputError(f"bench fleet: --plot-with {name}: no 'virtual_time' rows (not a bench fleet --json)")
+        results.append(result)
+    return results
+
+
 def run(args: argparse.Namespace) -> int:
     if args.grid and args.layout:
         raise InputError("bench fleet: give --layout or --grid, not both")
+    if args.plot_with and not args.plot:
+        raise InputError("bench fleet: --plot-with needs --plot OUT.png")
     if args.grid:
         with tempfile.TemporaryDirectory() as folder:
             return _run(args, _grid_layout(args.grid, Path(folder)))
@@ -123,7 +150,8 @@ def mean_row(runs: list[dict]) -> dict:
     """The mean of one fleet size's seeded runs (``runs``: `bench_row` rows, all seated), with the lowest
     throughput relative to the mean (``lowest_vs_mean``: the issue's "no seed below 0.7× the mean")."""
     mean = {"couriers": runs[0]["couriers"], "seated": True, "seeds": [r["seed"] for r in runs]}
-    for key in ("throughput_per_min", "no_contention_per_min", "deadlocks_detected", "deadlocks_resolved"):
+    for key in ("throughput_per_min", "no_contention_per_min", "deadlocks_detected", "deadlocks_resolved",
+                "cycles_avoided"):
         mean[key] = round(sum(r[key] for r in runs) / len(runs), 4)
     mean["efficiency"] = round(mean["throughput_per_min"] / mean["no_contention_per_min"], 4) \
         if mean["no_contention_per_min"] else None
@@ -141,11 +169,12 @@ def _run(args: argparse.Namespace, layout) -> int:
         raise InputError(f"bench fleet: --sizes must be comma-separated integers, got {args.sizes!r}") from None
     if args.seeds < 1:
         raise InputError(f"bench fleet: --seeds must be ≥ 1, got {args.seeds}")
-    brain = BrainConfig(blocks=args.blocks)
+    brain = BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles)
+    earlier = _earlier_results(args.plot_with)
     rows, means = [], []
     seeds = range(args.seed, args.seed + args.seeds)
     print(f"{layout.name}: {args.sim_seconds:g} simulated s per run, seeds {seeds.start}…{seeds.stop - 1}"
-          f"{', block reservation' if args.blocks else ''}")
+          f"{', block reservation' if args.blocks else ''}{', cycle avoidance' if args.avoid_cycles else ''}")
     # One updating line (stderr): simulated seconds of the fleet runs done, their rate and the time left.
     bar = progress_bar(math.ceil(args.sim_seconds) * len(sizes) * len(seeds), "bench fleet", unit="sim s")
     say = bar.write  # the result lines go above the bar
@@ -179,7 +208,8 @@ def _run(args: argparse.Namespace, layout) -> int:
                 f"{mean['no_contention_per_min']:8.2f} (efficiency {mean['efficiency']}, lowest seed "
                 f"{mean['lowest_vs_mean']} × the mean)")
     bar.close()
-    result: dict = {"layout": str(layout.path), "blocks": args.blocks, "virtual_time": rows}
+    result: dict = {"layout": str(layout.path), "blocks": args.blocks, "avoid_cycles": args.avoid_cycles,
+                    "virtual_time": rows}
     if means:
         result["means"] = means
     if not args.no_realtime:
@@ -194,4 +224,6 @@ def _run(args: argparse.Namespace, layout) -> int:
     result["targets"] = targets_json(checks)
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    if args.plot:
+        print(throughput_figure([*earlier, result], Path(args.plot)))
     return exit_status(checks, args.check)

@@ -51,11 +51,13 @@ The brain is three small machines around one courier, plus the liveness rules it
    REPLAN    rest after a retreat; `Liveness.resume`    `_resume`: go on, make way, or look again
    RETRY     a refusal; a back-off after yielding       request the start area / the next area again
    PATIENCE  a wait at rest begins; every check         `_impatient`: cycle check, then patience
-   HOLD      holding back at rest                       `_hold_check`: make room, or request
+   HOLD      holding back at rest                       `_hold_check`: make room, or ask the policy again
    IDLE      going idle; every idle check               `_make_way`
    ========  =========================================  ===========================================
 
-The liveness rules (deadlock breakers, patience, retreats and make-way, hold-back, parking) are `Liveness`'s
+Whether and what to request when the plan needs its next area (hold back, blocks, close no wait-for cycle,
+re-route) is the coordination policy's decision (`minifab.agents.brain.policy`), which the brain executes. The
+liveness rules (deadlock breakers, patience, retreats and make-way, hold-back, parking) are `Liveness`'s
 (`minifab.agents.brain.liveness`, over the pure wait-for analysis of `minifab.agents.brain.waitfor`): it owns what
 the courier knows of the others (`Occupancy`, from ``occupancy_source`` when the runtime sets one, or with a
 protocol `Deadlock`) and the state of its waits, and answers with decisions the brain executes.
@@ -79,7 +81,7 @@ from functools import partial
 from typing import Any, Protocol
 
 from minifab.agents import recording as rec
-from minifab.agents.brain import blocks
+from minifab.agents.brain import blocks, policy
 from minifab.agents.brain.actions import HOLD, BrainOutput, Command, MissionSource, ReleaseAreas
 from minifab.agents.brain.config import DEFAULT_CONFIG, BrainConfig
 from minifab.agents.brain.liveness import Go, Here, Liveness
@@ -212,7 +214,7 @@ class CourierBrain:
         self._deadlock_cycles: dict[str, tuple[str, ...]] = {}  # yielded request area -> cycle, until granted
         self.stats = {"missions": 0, "handovers": 0, "stops": 0, "deadlocks": 0, "yields": 0, "reroutes": 0,
                       "retreats": 0, "backoffs": 0, "impatient": 0, "parks": 0, "make_way": 0, "holds": 0,
-                      "longest_stop_s": 0.0, "longest_mission_s": 0.0}
+                      "avoided": 0, "longest_stop_s": 0.0, "longest_mission_s": 0.0}
 
     # --- queries (also used by the fleet simulation) --------------------------------------------------------
     @property
@@ -544,20 +546,28 @@ class CourierBrain:
             self.held -= areas
         return out
 
-    def _reserve_ahead(self, t: float) -> BrainOutput:
+    def _reserve_ahead(self, t: float, reroute: bool = True) -> BrainOutput:
+        """The plan needs its next area: request it, hold back, or re-route (`minifab.agents.brain.policy`)."""
         nxt = self.next_leg
         if nxt is None or nxt.area in self.held or self.pending is not None:
             return BrainOutput()
-        block, free = self._block()
-        sided = not free and self.area in self.planner.waiting_places(self.conflicts)
-        if self.liveness.boxes_in(self._here(), t, nxt.area) or (sided and self.liveness.may_hold(t)):
+        decision = policy.next_request(self.config, self._here(), t, nxt.area, self.at_rest and reroute,
+                                       self.planner, self.conflicts, self.liveness)
+        if isinstance(decision, policy.Reroute):
+            self.stats["avoided"] += 1
+            self.stats["reroutes"] += 1
+            return self._follow(t, decision.plan, reroute=False)
+        if isinstance(decision, policy.Hold):
+            self.liveness.hold_rule = decision.rule
             if self.liveness.begin_hold(t):
                 self.stats["holds"] += 1
+                if decision.rule == "cycle":
+                    self.stats["avoided"] += 1
             if self.at_rest:
                 self.times.arm(t + self.rng.uniform(*self.config.check), Wake.HOLD)
             return BrainOutput()
         self.liveness.end_hold()
-        return self._request(t, nxt.area, block if free else frozenset())
+        return self._request(t, nxt.area, decision.block)
 
     def _begin_mission(self, t: float) -> BrainOutput:
         out = BrainOutput()
@@ -585,7 +595,7 @@ class CourierBrain:
                              f"{target!r}")
         return out.extend(self._follow(t, plan))
 
-    def _follow(self, t: float, plan: Plan) -> BrainOutput:
+    def _follow(self, t: float, plan: Plan, reroute: bool = True) -> BrainOutput:
         self.liveness.end_hold()
         out = BrainOutput()
         stale = self.held - {self.area} - set(plan.areas)  # granted ahead on a plan given up: free them
@@ -598,7 +608,7 @@ class CourierBrain:
         self.controller = None
         self._end_stop(t)
         self.at_rest = False
-        return out.extend(self._reserve_ahead(t))
+        return out.extend(self._reserve_ahead(t, reroute))
 
     def _go(self, t: float, go: Go) -> BrainOutput:
         """Execute a liveness decision: give up the pending request if asked, count, follow the plan."""
@@ -615,10 +625,15 @@ class CourierBrain:
 
     # --- internals: consulting the liveness rules ------------------------------------------------------------
     def _hold_check(self, t: float) -> BrainOutput:
-        """Holding back at rest: step aside for a courier waiting for an area next to this one's, else request the
-        next area once that no longer boxes anybody in (or after ``hold_back`` s)."""
+        """Holding back at rest: for a cycle, ask the policy again first (request, re-route, or hold on); then step
+        aside for a courier waiting for an area next to this one's, else (other holds) ask the policy again."""
+        first = self._reserve_ahead(t) if self.liveness.hold_rule == "cycle" else None
+        if first is not None and (not self.liveness.holding or not self.at_rest):
+            return first
         go = self.liveness.make_room(self._here(), self.rng)
-        return self._go(t, go) if go is not None else self._reserve_ahead(t)
+        if go is not None:
+            return self._go(t, go)
+        return first if first is not None else self._reserve_ahead(t)
 
     def _resume(self, t: float) -> BrainOutput:
         """At rest after a retreat: go on (or make way), else look again (`Liveness.resume`)."""

@@ -24,6 +24,7 @@ class BrainConfig:
     escalate: int = 3  # checks a cycle may persist, its chosen breaker not moving, before any member that can acts
     blocks: bool = False  # request ahead up to the next place where the courier may wait, atomically (block policy)
     block_wait: float = 4.0  # s at most waiting unrequested for a block that somebody is in (then one area at a time)
+    avoid_cycles: bool = False  # request no area that closes a known wait-for cycle: re-route or hold back (policy)
     hold_back: float = 3.0  # s at most holding back from boxing in the courier that is leaving the target station
 
 

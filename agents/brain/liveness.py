@@ -23,11 +23,13 @@ methods take where the courier stands (`Here`, a read-only view the brain builds
   conflicts with what another courier holds, for at most ``block_wait`` s (`may_hold`).
 * Patience (`lose_patience`): at rest waiting for one area longer than a seeded random patience, re-route if a
   route avoiding that area and the areas next to others exists; after a second period step aside; else keep the
-  request (and its seniority). Plans avoid areas next to what others hold and wait for, else hold (`plan`).
+  request (and its seniority); boxed in behind a courier that cannot move either, ask for a way out that only
+  couriers able to step aside are in (they make way: priority inheritance). Plans avoid areas next to what others
+  hold and wait for, else hold (`plan`).
 * Idle: drive to a parking station (``park…``, `choose_park`): the n-th by the number the id ends with ("C3": the
   third, cyclically), or the next one nobody holds or waits for. Idle, it steps aside when another courier waits
-  for an area next to its own; boxed in, it asks for a way out anyway, so its neighbours make way in turn
-  (`make_way`).
+  for an area next to its own; boxed in, it asks for a way out anyway (first where the couriers in it can step
+  aside), so its neighbours make way in turn (`make_way`).
 
 The knowledge is advice only: safety never depends on it.
 """
@@ -134,6 +136,7 @@ class Liveness:
         # Holding back from requesting the next area since (`begin_hold`); None when not holding back. A hold
         # lasts at most ``hold_back`` s in a row (then `boxes_in` says no).
         self.hold_since: float | None = None
+        self.hold_rule: str | None = None  # the policy rule of the current hold ("box-in", "block", "cycle")
 
     # --- knowledge of the others ----------------------------------------------------------------------------
     def fresh(self) -> Occupancy:
@@ -172,16 +175,28 @@ class Liveness:
         return self.planner.mission_plan(area, pose, target, avoid=avoid)
 
     def retreat(self, area: str, blocked: set[str], stuck: str | None, target: str,
-                rng: random.Random) -> Plan | None:
+                rng: random.Random, push: bool = False) -> Plan | None:
         """Into a neighbouring area outside ``blocked`` (seeded random order among the free ones: a fixed choice,
-        e.g. the one nearest the target, makes two couriers repeat the same moves around each other)."""
+        e.g. the one nearest the target, makes two couriers repeat the same moves around each other). ``push``
+        (a way out that others are in): first the areas whose holders can all step aside themselves."""
         choices = [tr.target for tr in self.planner.outgoing[area] if tr.target not in blocked and tr.target != stuck]
         rng.shuffle(choices)
+        if push:
+            choices.sort(key=lambda into: self._stuck_blockers(into, (area,)))
         for into in choices:
             retreat = self.planner.retreat_plan(area, into, target)
             if retreat is not None:
                 return retreat
         return None
+
+    def _stuck_blockers(self, into: str, mine: Iterable[str]) -> int:
+        """How many of the couriers holding an area that conflicts with ``into`` have no free neighbouring area to
+        step into (`WaitFor.escapes`; this courier holding ``mine``): asking them to make way cannot help."""
+        held = {**self.occupancy.held, self.id: frozenset(mine)}
+        wait_for = WaitFor(held, self.occupancy.wanted, self.conflicts, self.planner.outgoing)
+        return sum(1 for courier, areas in self.occupancy.held.items()
+                   if courier != self.id and self.conflicts.sets_conflict((into,), areas)
+                   and not wait_for.escapes(courier, ()))
 
     def choose_park(self) -> str | None:
         """The preferred parking station (`park_station`), or the next one (cyclically) whose area no other
@@ -305,6 +320,15 @@ class Liveness:
             retreat = self.retreat(here.area, self.blocked(True) | {stuck}, stuck, target, rng)
             if retreat is not None:
                 return Go(retreat, ("impatient", "retreats"), withdraw="step aside: waited too long")
+            # Boxed in, and the courier it waits for cannot move either: ask instead for a way out that only
+            # couriers able to step aside are in (they see the request and make way: priority inheritance).
+            movable = {tr.target for tr in self.planner.outgoing[here.area]
+                       if tr.target != stuck and self._stuck_blockers(tr.target, here.held) == 0}
+            if self._stuck_blockers(stuck, here.held) and movable:
+                blocked = set(self.planner.outgoing) - movable
+                retreat = self.retreat(here.area, blocked, stuck, target, rng)
+                if retreat is not None:
+                    return Go(retreat, ("impatient", "make_way", "retreats"), withdraw="push: waited too long")
         return None
 
     # --- deadlocks ------------------------------------------------------------------------------------------------
@@ -398,7 +422,7 @@ class Liveness:
         """Idle: if another courier waits for an area next to this one, step aside into a free neighbouring area
         (an idle courier must not block a through-route forever). Boxed in (no free neighbour), ask for one out of
         the waiting couriers' way anyway: the couriers standing next to it see that request and make way in turn
-        (make-way chains: idle couriers boxed in by other idle couriers)."""
+        (make-way chains: idle couriers boxed in by other idle couriers), first one whose couriers can step aside."""
         occupancy = self.fresh()
         mine = self.conflicts.neighbours(here.area)
         waiting = [c for c, areas in occupancy.wanted.items() if areas & mine]
@@ -411,6 +435,6 @@ class Liveness:
         if retreat is None:
             theirs = set().union(*(occupancy.wanted[c] | occupancy.held.get(c, frozenset()) for c in waiting))
             in_their_way = {a for w in theirs for a in self.conflicts.neighbours(w)}
-            retreat = self.retreat(here.area, in_their_way - {here.area}, None, here.station or "", rng)
+            retreat = self.retreat(here.area, in_their_way - {here.area}, None, here.station or "", rng, push=True)
             counts = ("make_way", "retreats")
         return Go(retreat, counts, parking=True) if retreat is not None else None

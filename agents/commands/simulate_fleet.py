@@ -33,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--blocks", action="store_true",
                         help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
+    parser.add_argument("--avoid-cycles", action="store_true",
+                        help="make no request that closes a known wait-for cycle (BrainConfig.avoid_cycles)")
     parser.set_defaults(func=run)
 
 
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
                          voters=args.voters, progress=None if bar is None else progress,
-                         brain=BrainConfig(blocks=args.blocks))
+                         brain=BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles))
     handle = None
     sink = None
     if args.record:
