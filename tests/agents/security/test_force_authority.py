@@ -85,6 +85,7 @@ def test_a_force_release_without_an_operators_signature_changes_nothing(pki):
     # x comes back: it learns from z's repetition that it was removed, then acquires A again in a newer incarnation
     nodes["x"] = boot("x")
     take("x", nodes["x"].start(1.0))
+    take("x", nodes["x"].tick(1.0))  # its start check's Sync leaves with the first tick (docs/protocol.md)
     take("z", nodes["z"].tick(100.0))
     settle(set(ROSTER))
     assert nodes["x"].held == frozenset() and nodes["x"].counters.get("stale_force", 0) == 0
