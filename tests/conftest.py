@@ -1,9 +1,15 @@
-"""Shared test configuration: deterministic hypothesis runs; pytester for the plugin's tests (tests/testing)."""
+"""Shared test configuration: deterministic hypothesis runs; pytester for the plugin's tests (tests/testing); the
+`agent_lines` helper of the real-process `minifab agent` tests."""
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import threading
+from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 pytest_plugins = ("pytester",)
@@ -38,3 +44,54 @@ def pytest_unconfigure(config) -> None:
 
     for folder in _OWN_CACHE:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+class AgentLines:
+    """One `minifab agent` process: its JSON stdout lines collected by a thread, waited on with a condition."""
+
+    def __init__(self, cmd: list[str], stderr: Path) -> None:
+        self.stderr_path = stderr
+        self.popen = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=stderr.open("wb"), text=True)
+        self.lines: list[dict] = []
+        self.cond = threading.Condition()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for raw in self.popen.stdout:
+            with self.cond:
+                if raw.startswith("{"):
+                    self.lines.append(json.loads(raw))
+                self.cond.notify_all()
+        with self.cond:
+            self.cond.notify_all()
+
+    def wait(self, event: str, timeout: float = 60.0) -> dict:
+        """The first ``event`` line (waiting for it, or for the process to exit, at most ``timeout`` s)."""
+        with self.cond:
+            found = self.cond.wait_for(
+                lambda: any(e["event"] == event for e in self.lines) or self.popen.poll() is not None, timeout)
+            matches = [e for e in self.lines if e["event"] == event]
+        assert found and matches, f"no {event!r} line (exit {self.popen.poll()}): {self.stderr()[-2000:]}"
+        return matches[0]
+
+    def send(self, line: str) -> None:
+        """One line on the agent's stdin (e.g. ``go``)."""
+        assert self.popen.stdin is not None
+        self.popen.stdin.write(line + "\n")
+        self.popen.stdin.flush()
+
+    def stop(self) -> int:
+        """EOF on stdin (``--stop-on-eof``): a clean stop; the exit status."""
+        if self.popen.poll() is None and self.popen.stdin and not self.popen.stdin.closed:
+            self.popen.stdin.close()
+        return self.popen.wait(30)
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+
+@pytest.fixture(scope="session")
+def agent_lines() -> type[AgentLines]:
+    """`AgentLines`, for the test modules (which cannot import this conftest)."""
+    return AgentLines

@@ -9,8 +9,6 @@ Waits are on the agents' stdout lines and exits, never on sleeps."""
 from __future__ import annotations
 
 import json
-import subprocess
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,60 +24,28 @@ pytestmark = pytest.mark.integration
 LAYOUT = Path(__file__).parent / "corridor.toml"
 
 
-class Proc:
-    """An agent process with its stdout lines collected by a thread (and a condition to wait on them)."""
+@pytest.fixture
+def agent(agent_lines):
+    """``agent(tmp, name, port, connect, db[, roster])``: a context manager running courier C1's agent process."""
 
-    def __init__(self, cmd: list[str], stderr: Path) -> None:
-        self.stderr_path = stderr
-        self.popen = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      stderr=stderr.open("wb"), text=True)
-        self.lines: list[dict] = []
-        self.cond = threading.Condition()
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
+    @contextmanager
+    def run(tmp: Path, name: str, port: int, connect: list[int], db: Path, roster: tuple[str, ...] = ("C1", "C2")
+            ) -> Iterator:
+        cmd = agent_command(
+            LAYOUT, "C1", list(roster), "load", factory="ident", listen=[loopback_endpoint(port)],
+            connect=[loopback_endpoint(p) for p in connect], db=db, record=tmp / f"{name}.jsonl", t0=0.0,
+            plant="ideal")
+        proc = agent_lines(cmd, tmp / f"{name}.stderr")
+        try:
+            yield proc
+        finally:
+            if proc.popen.poll() is None:
+                proc.stop()
 
-    def _read(self) -> None:
-        for raw in self.popen.stdout:
-            with self.cond:
-                if raw.startswith("{"):
-                    self.lines.append(json.loads(raw))
-                self.cond.notify_all()
-        with self.cond:
-            self.cond.notify_all()
-
-    def wait(self, event: str, timeout: float = 60.0) -> dict:
-        with self.cond:
-            found = self.cond.wait_for(
-                lambda: any(e["event"] == event for e in self.lines) or self.popen.poll() is not None, timeout)
-            matches = [e for e in self.lines if e["event"] == event]
-        assert found and matches, f"no {event!r} line (exit {self.popen.poll()}): {self.stderr()[-2000:]}"
-        return matches[0]
-
-    def stop(self) -> int:
-        """EOF on stdin (``--stop-on-eof``): a clean stop; the exit status."""
-        if self.popen.stdin and not self.popen.stdin.closed:
-            self.popen.stdin.close()
-        return self.popen.wait(30)
-
-    def stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
+    return run
 
 
-@contextmanager
-def agent(tmp: Path, name: str, port: int, connect: list[int], db: Path, roster: tuple[str, ...] = ("C1", "C2")
-          ) -> Iterator[Proc]:
-    cmd = agent_command(LAYOUT, "C1", list(roster), "load", factory="ident", listen=[loopback_endpoint(port)],
-                        connect=[loopback_endpoint(p) for p in connect], db=db, record=tmp / f"{name}.jsonl",
-                        t0=0.0, plant="ideal")
-    proc = Proc(cmd, tmp / f"{name}.stderr")
-    try:
-        yield proc
-    finally:
-        if proc.popen.poll() is None:
-            proc.stop()
-
-
-def test_a_second_process_with_the_same_courier_id_is_refused_at_start(tmp_path):
+def test_a_second_process_with_the_same_courier_id_is_refused_at_start(tmp_path, agent):
     first_port, second_port = free_ports(2)
     with agent(tmp_path, "first", first_port, [], tmp_path / "first.db") as first:
         first.wait("ready")
@@ -94,7 +60,7 @@ def test_a_second_process_with_the_same_courier_id_is_refused_at_start(tmp_path)
         assert first.stop() == 0
 
 
-def test_a_lost_pose_file_with_a_held_area_keeps_the_area_and_does_not_move(tmp_path):
+def test_a_lost_pose_file_with_a_held_area_keeps_the_area_and_does_not_move(tmp_path, agent):
     (port,) = free_ports(1)
     db = tmp_path / "C1.db"
     with agent(tmp_path, "life1", port, [], db, roster=("C1",)) as life1:
@@ -117,7 +83,7 @@ def test_a_lost_pose_file_with_a_held_area_keeps_the_area_and_does_not_move(tmp_
     assert f"holds {ready['held']} and does not move: " in life2.stderr()
 
 
-def test_a_pose_in_an_area_the_store_does_not_hold_keeps_the_courier_still(tmp_path):
+def test_a_pose_in_an_area_the_store_does_not_hold_keeps_the_courier_still(tmp_path, agent):
     """The pose file says the courier stood in "work3", the store holds only what it held: it does not move."""
     (port,) = free_ports(1)
     db = tmp_path / "C1.db"
@@ -138,7 +104,7 @@ def test_a_pose_in_an_area_the_store_does_not_hold_keeps_the_courier_still(tmp_p
     assert json.loads(pose_file.read_text()) == data, "the pose file is kept as it was"
 
 
-def test_two_couriers_with_one_id_that_meet_after_starting_leave_the_older_running(tmp_path):
+def test_two_couriers_with_one_id_that_meet_after_starting_leave_the_older_running(tmp_path, agent):
     """The first agent dials the second's port before anything listens there; the second starts listening with no
     peer. Whether the first's retry links them during the second's start-up check (refused at start) or after it
     (the identity claims meet at run time), the second — the newer claim — exits 2 and the first carries on."""

@@ -8,10 +8,8 @@ areas C1 must vote on. Every wait is for an output line or an exit, with a timeo
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
@@ -25,48 +23,6 @@ LAYOUT = Path(__file__).parents[2] / "agents" / "runtime" / "corridor.toml"
 ROSTER = ["C1", "C2", "C3"]
 
 
-class Agent:
-    """One `minifab agent` process; its JSON stdout lines are collected by a thread, waited on with a condition."""
-
-    def __init__(self, cmd: list[str], stderr: Path) -> None:
-        self.stderr_path = stderr
-        self.popen = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=stderr.open("wb"),
-                                      text=True)
-        self.lines: list[dict] = []
-        self.cond = threading.Condition()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        for raw in self.popen.stdout:
-            with self.cond:
-                if raw.startswith("{"):
-                    self.lines.append(json.loads(raw))
-                self.cond.notify_all()
-        with self.cond:
-            self.cond.notify_all()
-
-    def wait(self, event: str, timeout: float = 60.0) -> dict:
-        with self.cond:
-            self.cond.wait_for(lambda: any(e["event"] == event for e in self.lines) or self.popen.poll() is not None,
-                               timeout)
-            found = [e for e in self.lines if e["event"] == event]
-        assert found, f"no {event!r} line (exit {self.popen.poll()}): {self.stderr()[-2000:]}"
-        return found[0]
-
-    def send(self, line: str) -> None:
-        assert self.popen.stdin is not None
-        self.popen.stdin.write(line + "\n")
-        self.popen.stdin.flush()
-
-    def stop(self) -> int:
-        if self.popen.poll() is None and self.popen.stdin and not self.popen.stdin.closed:
-            self.popen.stdin.close()
-        return self.popen.wait(30)
-
-    def stderr(self) -> str:
-        return self.stderr_path.read_text(errors="replace")
-
-
 def release_force(port: int, courier: str) -> subprocess.CompletedProcess[str]:
     argv = [sys.executable, "-m", "minifab.agents", "release", "--factory", "full", "--courier", courier, "--force",
             "--connect", loopback_endpoint(port), "--timeout", "5"]
@@ -74,11 +30,11 @@ def release_force(port: int, courier: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_tmpfs_disk_full_agent_stops_once_holding_its_area_and_release_force_then_works(
-        tmp_path, small_tmpfs, fill_disk) -> None:
+        tmp_path, small_tmpfs, fill_disk, agent_lines) -> None:
     ports = free_ports(3)
     starts = {"C1": "load", "C2": "unload", "C3": "screw"}
     dbs = {"C1": small_tmpfs / "C1.db", "C2": tmp_path / "C2.db", "C3": tmp_path / "C3.db"}
-    agents: dict[str, Agent] = {}
+    agents = {}
     try:
         for i, courier in enumerate(ROSTER):
             cmd = agent_command(
@@ -87,7 +43,7 @@ def test_tmpfs_disk_full_agent_stops_once_holding_its_area_and_release_force_the
                 record=tmp_path / f"{courier}.jsonl", t0=0.0, plant="ideal",
                 missions=["inspect"] if courier == "C2" else None, wait_go=courier == "C2",
             )
-            agents[courier] = Agent(cmd, tmp_path / f"{courier}.stderr")
+            agents[courier] = agent_lines(cmd, tmp_path / f"{courier}.stderr")
         full, mover, _ = agents["C1"], agents["C2"], agents["C3"]
         for agent in agents.values():
             agent.wait("placed")
