@@ -1,8 +1,10 @@
 """Shared test configuration: deterministic hypothesis runs; pytester for the plugin's tests (tests/testing); the
-`agent_lines` helper of the real-process `minifab agent` tests."""
+`agent_lines` helper of the real-process `minifab agent` tests; `small_tmpfs` and `fill_disk` for the disk-full
+tests."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -95,3 +97,35 @@ class AgentLines:
 def agent_lines() -> type[AgentLines]:
     """`AgentLines`, for the test modules (which cannot import this conftest)."""
     return AgentLines
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """A 1 MiB tmpfs (needs root and mount); skipped where it cannot be mounted."""
+    mount = tmp_path / "tmpfs"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def _fill(folder: Path) -> None:
+    """Write zeros into ``folder/filler`` until its file system is full (large, then small writes)."""
+    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        for size in (65536, 512):
+            with contextlib.suppress(OSError):
+                while True:
+                    os.write(fd, b"\0" * size)
+    finally:
+        os.close(fd)
+
+
+@pytest.fixture
+def fill_disk():
+    """``fill_disk(folder)``: fill the file system holding ``folder`` (e.g. `small_tmpfs`)."""
+    return _fill

@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-import subprocess
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
@@ -122,35 +118,3 @@ import pytest  # noqa: E402
 def manual():
     """Factory: ``manual(["x", "y", "z"], relation)`` builds a hand-driven cluster."""
     return Manual
-
-
-@pytest.fixture
-def small_tmpfs(tmp_path):
-    """A 1 MiB tmpfs (needs root and mount); skipped where it cannot be mounted."""
-    mount = tmp_path / "tmpfs"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
-    try:
-        yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
-def _fill(folder: Path) -> None:
-    """Write zeros into ``folder/filler`` until its file system is full (large, then small writes)."""
-    fd = os.open(folder / "filler", os.O_WRONLY | os.O_CREAT)
-    try:
-        for size in (65536, 512):
-            with contextlib.suppress(OSError):
-                while True:
-                    os.write(fd, b"\0" * size)
-    finally:
-        os.close(fd)
-
-
-@pytest.fixture
-def fill_disk():
-    """``fill_disk(folder)``: fill the file system holding ``folder`` (e.g. `small_tmpfs`)."""
-    return _fill

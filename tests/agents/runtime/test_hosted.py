@@ -142,43 +142,26 @@ def test_a_hosted_courier_whose_id_another_process_holds_stops_alone(tmp_path: P
         lone.close()
 
 
-def test_a_hosted_courier_whose_disk_is_full_stops_alone(tmp_path: Path):
-    import contextlib
+def test_a_hosted_courier_whose_disk_is_full_stops_alone(tmp_path: Path, small_tmpfs: Path, fill_disk):
     import json
-    import os
-    import subprocess
 
-    mount = tmp_path / "tmpfs"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1M", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode(errors='replace').strip()}")
-    try:
-        spec = FleetSpec(layout=bundled_layout("grid"), couriers=3, workdir=tmp_path / "f", seed=5, monitor=False,
-                         per_process=3, stats_every=0.2)
-        fleet = Fleet(spec)
-        host_spec = fleet.workdir / "host1.json"  # C2's store (and physical state) on the small file system
-        data = json.loads(host_spec.read_text())
-        data["couriers"][1]["db"] = str(mount / "C2.db")
-        host_spec.write_text(json.dumps(data))
-        with fleet:
-            fleet.go(timeout=180)
-            fd = os.open(mount / "filler", os.O_WRONLY | os.O_CREAT)
-            try:
-                for size in (65536, 512):
-                    with contextlib.suppress(OSError):
-                        while True:
-                            os.write(fd, b"\0" * size)
-            finally:
-                os.close(fd)
-            fleet.wait_for(lambda: bool(fleet.seen("C2", "courier_exit")), 120, "C2 to stop on its full disk")
-            assert fleet.seen("C2", "courier_exit")[0]["status"] == 2
-            assert "cannot write the reservation store" in fleet.proc("C2").log_tail()
-            ended = fleet.seen("C2", "courier_exit")[0]["t"]
-            fleet.wait_for(lambda: all(ticking(fleet, c, ended, 1.0) for c in ("C1", "C3")), 60,
-                           "C1 and C3 to keep ticking")
-            codes = fleet.stop()
-        assert codes == {"host1": 2}
-        assert all(len(fleet.seen(c, "bye")) == 1 for c in ("C1", "C3"))
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
+    mount = small_tmpfs
+    spec = FleetSpec(layout=bundled_layout("grid"), couriers=3, workdir=tmp_path / "f", seed=5, monitor=False,
+                     per_process=3, stats_every=0.2)
+    fleet = Fleet(spec)
+    host_spec = fleet.workdir / "host1.json"  # C2's store (and physical state) on the small file system
+    data = json.loads(host_spec.read_text())
+    data["couriers"][1]["db"] = str(mount / "C2.db")
+    host_spec.write_text(json.dumps(data))
+    with fleet:
+        fleet.go(timeout=180)
+        fill_disk(mount)
+        fleet.wait_for(lambda: bool(fleet.seen("C2", "courier_exit")), 120, "C2 to stop on its full disk")
+        assert fleet.seen("C2", "courier_exit")[0]["status"] == 2
+        assert "cannot write the reservation store" in fleet.proc("C2").log_tail()
+        ended = fleet.seen("C2", "courier_exit")[0]["t"]
+        fleet.wait_for(lambda: all(ticking(fleet, c, ended, 1.0) for c in ("C1", "C3")), 60,
+                       "C1 and C3 to keep ticking")
+        codes = fleet.stop()
+    assert codes == {"host1": 2}
+    assert all(len(fleet.seen(c, "bye")) == 1 for c in ("C1", "C3"))
