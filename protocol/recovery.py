@@ -317,6 +317,17 @@ class Resync:
                     by.setdefault(rid, set()).add(answer.sender)
         return by
 
+    def _release_unbacked(self, now: float) -> None:
+        """Release every held request of this node that `_unbacked` finds (counted, one ``Released``)."""
+        stale = self._unbacked()
+        if stale:
+            requester, ctx = self._requester, self._ctx
+            before = requester.held()
+            for own in stale:
+                ctx.counters["stale_holdings_released"] += 1
+                requester.begin_release(own, frozenset(), now)
+            ctx.emit(Released(before - requester.held()))
+
     def _unbacked(self) -> list[OwnRequest]:
         """Own requests held in the store at start that too few voters grant for them to be held: records of a
         store rolled back to before their release (this node's own vote and excused voters' count as given)."""
@@ -352,13 +363,7 @@ class Resync:
                 voter.install(rid, answer.sender, ts, areas, now)
             for rid, ts, areas in answer.maybe:  # no vote was lost here (the check passed): it may vote for it
                 voter.install(rid, answer.sender, ts, areas, now)
-        stale = self._unbacked()
-        if stale:
-            before = requester.held()
-            for own in stale:
-                ctx.counters["stale_holdings_released"] += 1
-                requester.begin_release(own, frozenset(), now)
-            ctx.emit(Released(before - requester.held()))
+        self._release_unbacked(now)
         by = self._granting()
         # this voter's own vote may be lost (a rollback); a removed voter's is not counted here: a rollback together
         # with a removal is two faults, what only both knew is gone (docs/protocol.md "Lost state", known limits)
@@ -523,13 +528,7 @@ class Resync:
                 requester.ask_voters(own, now, sample=False)  # the courier does not move until it is resolved
             else:
                 requester.withdraw_restarted(own, now)
-        stale = self._unbacked()  # a rolled-back store's holdings released since: give them up again
-        if stale:
-            before = requester.held()
-            for own in stale:
-                ctx.counters["stale_holdings_released"] += 1
-                requester.begin_release(own, frozenset(), now)
-            ctx.emit(Released(before - requester.held()))
+        self._release_unbacked(now)  # a rolled-back store's holdings released since: give them up again
         self._restored_held.clear()
         self._due.clear()
         self.recovering = False
