@@ -46,13 +46,19 @@ def test_wiped_wal_voter_abstains_and_no_area_is_granted_twice(tmp_path) -> None
             lambda s: not s["lost_state"] and any(g["courier"] == holder.node_id for g in s["voter_grants"]), 30
         )
         assert "its store lost its state: the voter abstains" in wiped.stderr_tail(20000)
-        late_mark = late.mark()
-        late.send("acquire l A")
-        late.poll_snapshot(lambda s: any(holder.node_id in w["blocked_by"] for w in s["waiting"]), 20)
-        assert not late.seen(granted, late_mark), "a wiped voter's forgotten vote let a second courier into A"
-        released_at = holder.request("release A", "releasing", 10)["t"]
-        answer = late.wait("granted", 20, late_mark)
-        assert answer["areas"] == ["A"] and answer["t"] > released_at
+        assert_waits_for_the_holder(holder, late, "a wiped voter's")
+
+
+def assert_waits_for_the_holder(holder, late, voter: str) -> None:
+    """``late`` asks for A while ``holder`` holds it: it waits, blocked by the holder, and is granted A only after
+    the holder's release (``voter`` names the voter whose forgotten vote must not have let it in)."""
+    late_mark = late.mark()
+    late.send("acquire l A")
+    late.poll_snapshot(lambda s: any(holder.node_id in w["blocked_by"] for w in s["waiting"]), 20)
+    assert not late.seen(granted, late_mark), f"{voter} forgotten vote let a second courier into A"
+    released_at = holder.request("release A", "releasing", 10)["t"]
+    answer = late.wait("granted", 20, late_mark)
+    assert answer["areas"] == ["A"] and answer["t"] > released_at
 
 
 def test_rolled_back_store_voter_abstains_and_no_area_is_granted_twice(tmp_path) -> None:
@@ -82,13 +88,7 @@ def test_rolled_back_store_voter_abstains_and_no_area_is_granted_twice(tmp_path)
         )
         assert "the store was rolled back: the voter abstains" in rolled.stderr_tail(20000)
         late.poll_snapshot(lambda s: not s["checking_state"] and not s["lost_state"], 30)
-        late_mark = late.mark()
-        late.send("acquire l A")
-        late.poll_snapshot(lambda s: any(holder.node_id in w["blocked_by"] for w in s["waiting"]), 20)
-        assert not late.seen(granted, late_mark), "a rolled-back voter's forgotten vote let a second courier into A"
-        released_at = holder.request("release A", "releasing", 10)["t"]
-        answer = late.wait("granted", 20, late_mark)
-        assert answer["areas"] == ["A"] and answer["t"] > released_at
+        assert_waits_for_the_holder(holder, late, "a rolled-back voter's")
 
 
 def run_agent(tmp_path: Path, db: Path, node: str = "n00") -> subprocess.CompletedProcess[str]:
