@@ -279,18 +279,14 @@ class FleetSim:
         if nxt is not None and nxt.area in brain.held:
             flags = self.cache.domain_flags(traj, nxt.certificate)
             k_min = max(1, now_ms - unit.t0)
-            hits = np.flatnonzero(flags[:-1])
-            hits = hits[hits >= 1]
-            if len(hits):
-                first = int(hits[0])
+            first = flags.first(1)
+            if first is not None:
                 if first >= k_min:
                     self._at_ms(unit.t0 + first, token, unit, lambda u, k=first: self._handover(u, k, "on_time"))
                     return
-                q = self.config.handover_quantum
-                late = hits[(hits >= k_min) & (hits % q == 0)]
-                if len(late):
-                    k = int(late[0])
-                    self._at_ms(unit.t0 + k, token, unit, lambda u, k=k: self._handover(u, k, "late"))
+                late = flags.first(k_min, self.config.handover_quantum)
+                if late is not None:
+                    self._at_ms(unit.t0 + late, token, unit, lambda u, k=late: self._handover(u, k, "late"))
                     return
         self._at_ms(end, token, unit, self._settle)
 

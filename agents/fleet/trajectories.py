@@ -8,7 +8,8 @@ a hit's first state can differ from the true entry by ≈ 5e-11). Entry states r
 station or a transition goal is snapped to the goal; at-speed hand-overs with on-time grants happen at the same step
 of the same parent trajectory), so the cache turns most legs into a dictionary look-up. For hand-overs the
 simulation asks `domain_flags(next certificate)`: at which steps the next leg's controller may take over
-(`HybridController.in_domain`, the test `CourierBrain.handover_ready` makes).
+(`HybridController.in_domain`, the test `CourierBrain.handover_ready` makes), decided lazily: only up to the first step
+that a hand-over can use.
 """
 
 from __future__ import annotations
@@ -120,6 +121,48 @@ def translation_class(certificate: Certificate) -> tuple:
             _num(c.clearance_rate))
 
 
+class HandoverFlags:
+    """Where the next leg's controller may take over along one trajectory: `HybridController.in_domain` at each
+    step, decided only where `first` needs it and remembered. Every branch of `in_domain` needs the state in 𝒫
+    (min β ≥ 0, eqs. 5-7), so the steps are screened vectorised first (with a tolerance against rounding); the exact
+    test (a stop plan at worst) runs for candidates only, in step order, until the first that is in the domain. The
+    answers equal the exhaustive scan's (`all`)."""
+
+    def __init__(self, checker: HybridController, nxt: Certificate, trajectory: Trajectory) -> None:
+        self._checker = checker
+        self._x, self._v = trajectory.x, trajectory.v
+        self._goal = trajectory.certificate.goal
+        inside = np.min(nxt.domain.beta(trajectory.x[:-1]), axis=1) >= -SCREEN_TOLERANCE
+        self._candidates = np.flatnonzero(inside)
+        self._known = np.full(len(trajectory.x), -1, dtype=np.int8)  # -1 undecided, 0 no, 1 yes
+        self._known[:-1][~inside] = 0
+
+    def _at(self, k: int) -> bool:
+        known = self._known[k]
+        if known < 0:
+            if k == len(self._known) - 1:
+                value = self._checker.in_domain(self._goal, (0.0, 0.0, 0.0))
+            else:
+                value = self._checker.in_domain(self._x[k].tolist(), self._v[k].tolist())
+            self._known[k] = known = int(value)
+        return bool(known)
+
+    def first(self, start: int, quantum: int = 1) -> int | None:
+        """The first step k ≥ ``start`` before the last with k a multiple of ``quantum`` where the next controller
+        may take over, or None."""
+        candidates = self._candidates[self._candidates >= start]
+        if quantum > 1:
+            candidates = candidates[candidates % quantum == 0]
+        for k in candidates.tolist():
+            if self._at(k):
+                return k
+        return None
+
+    def all(self) -> np.ndarray:
+        """Every step's answer (the exhaustive scan; tests compare `first` with it)."""
+        return np.array([self._at(k) for k in range(len(self._known))], dtype=bool)
+
+
 class TrajectoryCache:
     """Trajectories keyed by (certificate's `translation_class`, goal-relative entry state): a leg's motion is
     computed once for all areas that are translates of each other (the cells of a grid, the lanes of a line) and
@@ -189,9 +232,10 @@ class TrajectoryCache:
             self._held.append(certificate)
         return checker
 
-    def domain_flags(self, trajectory: Trajectory, nxt: Certificate) -> np.ndarray:
-        """in_domain of ``nxt``'s controller at every step of ``trajectory`` (the last step: at rest at the goal);
-        shared by every translate of the pair (same classes, same goal offset)."""
+    def domain_flags(self, trajectory: Trajectory, nxt: Certificate) -> HandoverFlags:
+        """in_domain of ``nxt``'s controller along ``trajectory`` (the last step: at rest at the goal), decided lazily
+        step by step as `HandoverFlags.first` asks; shared by every translate of the pair (same classes, same goal
+        offset)."""
         store = trajectory.base if trajectory.base is not None else trajectory
         goal = trajectory.certificate.goal
         offset = (round(float(nxt.goal[0]) - float(goal[0]), KEY_DIGITS),
@@ -202,16 +246,7 @@ class TrajectoryCache:
             self.flag_hits += 1
             return flags
         self.flag_misses += 1
-        checker = self.checker(nxt)
-        # Every branch of `in_domain` needs the state in 𝒫 (min β ≥ 0, eqs. 5-7): screen the steps vectorised (with
-        # a tolerance against rounding), then decide the candidates exactly.
-        x, v = trajectory.x, trajectory.v
-        candidates = np.flatnonzero(np.min(nxt.domain.beta(x[:-1]), axis=1) >= -SCREEN_TOLERANCE)
-        flags = np.zeros(len(x), dtype=bool)
-        for k, xk, vk in zip(candidates.tolist(), x[candidates].tolist(), v[candidates].tolist(), strict=True):
-            flags[k] = checker.in_domain(xk, vk)
-        flags[-1] = checker.in_domain(trajectory.certificate.goal, (0.0, 0.0, 0.0))
-        store.flags[key] = flags
+        flags = store.flags[key] = HandoverFlags(self.checker(nxt), nxt, trajectory)
         return flags
 
     @property

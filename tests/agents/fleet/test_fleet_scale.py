@@ -2,8 +2,8 @@
 blocks its ≤ 4 neighbours), with every courier a voter and with a committee of 5 voters (docs/fleet-sim.md, "Voter
 committee"). Density decides the waits: 50 couriers flow on a 24 × 24 grid (waits of seconds) but jam a 16 × 16 one
 (waits of minutes), so the long runs use the 24 × 24 grid. The one-hour run of issue 6 takes about a quarter of an
-hour and carries the ``slow`` marker (``pytest -m slow``; `.ci/run` runs it after the default suite), as does the
-same configuration for 5 simulated minutes (about 2 min); the default suite runs 50 couriers for 30 simulated s."""
+hour and carries the ``slow`` marker (``pytest -m slow``; `.ci/run` runs it after the default suite); the default
+suite runs 50 couriers for 30 simulated s."""
 
 from __future__ import annotations
 
@@ -56,16 +56,6 @@ def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid):
     check(summary, seconds)
 
 
-@pytest.mark.slow  # about 2 min: keeps the default suite in its time budget; .ci/run runs it after the suite
-def test_fifty_couriers_five_minutes_on_a_wide_grid(wide_grid):
-    seconds = 300.0
-    summary = FleetSim(wide_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
-                                              voters=5)).run()
-    check(summary, seconds)
-    assert summary["missions_completed"] >= 4 * summary["couriers"]  # ≥ 4 missions per courier in 5 min
-    assert summary["deadlocks_resolved"] >= summary["deadlocks_detected"] - summary["couriers"]
-
-
 @pytest.mark.slow  # about 15 min: .ci/run runs it after the default suite
 def test_fifty_couriers_one_hour(wide_grid):
     """Issue 6: 50 couriers, one simulated hour, committee of 5 voters, 24 × 24 grid (docs/fleet-sim.md, "Limits",
@@ -75,3 +65,4 @@ def test_fifty_couriers_one_hour(wide_grid):
                                               voters=5)).run()
     check(summary, seconds)
     assert summary["missions_completed"] >= 40 * summary["couriers"]  # ≥ 40 missions per courier and hour
+    assert summary["deadlocks_resolved"] >= summary["deadlocks_detected"] - summary["couriers"]

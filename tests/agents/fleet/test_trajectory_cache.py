@@ -73,15 +73,21 @@ def test_screened_flags_equal_the_exhaustive_scan(grid):
             continue
         trajectory = cache.get(t.certificate, back[0].goal, (0.0, 0.0, 0.0))
         nxt = after[0].certificate
-        flags = cache.domain_flags(trajectory, nxt)
+        lazy = cache.domain_flags(trajectory, nxt)
+        first = lazy.first(1)
+        flags = lazy.all()
         checker = HybridController(nxt)
         exhaustive = [checker.in_domain(tuple(x), tuple(v)) for x, v in zip(trajectory.x[:-1], trajectory.v[:-1],
                                                                             strict=True)]
         exhaustive.append(checker.in_domain(t.certificate.goal, (0.0, 0.0, 0.0)))
         np.testing.assert_array_equal(flags, np.array(exhaustive))
+        hits = np.flatnonzero(flags[:-1])
+        hits = hits[hits >= 1]
+        assert first == (int(hits[0]) if len(hits) else None)
+        late = hits[(hits >= 40) & (hits % 8 == 0)]
+        assert cache.domain_flags(trajectory, nxt).first(40, 8) == (int(late[0]) if len(late) else None)
         checked += int(flags.any())
     assert checked > 5  # hand-overs were possible on most of these legs
-
 
 
 def test_a_full_cache_evicts_the_least_recently_used_legs_and_stays_exact(grid):
