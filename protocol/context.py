@@ -159,6 +159,18 @@ class NodeContext:
         self.counters["sent"] += 1
         self.counters[f"sent_{message.TAG}"] += 1
 
+    def send_each(self, targets: Iterable[str], message: Message, data: bytes | None = None) -> None:
+        """Send ``message`` (its wire form ``data``, if already encoded) to each of ``targets`` (peers), encoding it
+        once."""
+        data = encode(message) if data is None else data
+        for to in targets:
+            if to == self.node_id:
+                self.local.append(message)
+                continue
+            self.out.append(Send(to, data))
+            self.counters["sent"] += 1
+            self.counters[f"sent_{message.TAG}"] += 1
+
     def broadcast(self, message: Message) -> None:
         """Send ``message`` to every roster node, this one included (locally)."""
         self.local.append(message)

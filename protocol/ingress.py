@@ -4,8 +4,9 @@
 it returns why the message is out of bounds, or ``None``. The bounds (docs/protocol.md "Hostile input"):
 
 * every courier a message names (request-id owners, blockers, probe paths, force-release targets, the holdings,
-  waits and forced incarnations of a ``state``) is in the roster, every area it names (``areas``, ``keep``, the
-  areas of a ``state``'s holdings) is in the conflict relation;
+  waits and forced incarnations of a ``state``, the grants and queue of a ``view``) is in the roster, every area it
+  names (``areas``, ``keep``, the areas of a ``state``'s holdings and of a ``view``'s entries) is in the conflict
+  relation;
 * Lamport values (``c``, ``ts``, blocker ``ts``) are at most ``max(own clock, sender's last accepted c) +
   clock_window``, and each sender has a *clock budget*: the amount by which its accepted messages raised the
   receiver's clock, refilled at ``clock_rate`` per second up to ``clock_window`` — so one peer can raise the
@@ -24,6 +25,7 @@ summarises.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -112,17 +114,24 @@ class IngressGuard:
             if areas is not None and not areas <= self.areas:
                 unknown = sorted(areas - self.areas)[:3]
                 return "area", f"{name}: {unknown} not in the conflict relation"
-        for name in ("held", "maybe", "mine", "waits"):  # a peer's holdings in a `state` message: [rid, ts, areas]
-            for rid, ts, areas in values.get(name, ()):
-                if (bad := self._check_rid(rid, name)) is not None:
-                    return bad
+        known = self.areas
+        for name in ("held", "maybe", "mine", "waits", "grants", "queue"):  # [rid, ts, areas]: `state`, `view`
+            table = values.get(name, ())
+            if not table:
+                continue
+            if (bad := self._check_rids(_highest_seqs(table, 0), name)) is not None:
+                return bad
+            for _, ts, areas in table:
                 if ts > clock_limit:
                     return "clock", f"{name}: ts {ts} > {clock_limit}"
-                if not areas <= self.areas:
-                    return "area", f"{name}: {sorted(areas - self.areas)[:3]} not in the conflict relation"
+                if not areas <= known:
+                    return "area", f"{name}: {sorted(areas - known)[:3]} not in the conflict relation"
         for rid, _ in values.get("votes", ()):  # the receiver's votes a `state` says the peer counts
             if (bad := self._check_rid(rid, "votes")) is not None:
                 return bad
+        done = values.get("done", ())  # the requests a `view` says finished
+        if done and (bad := self._check_rids(_highest_seqs(done, None), "done")) is not None:
+            return bad
         for courier, inc in values.get("forced", ()):
             if courier not in self.roster:
                 return "courier", f"forced: courier {courier!r} is not in the roster"
@@ -159,6 +168,16 @@ class IngressGuard:
         limit = (self._seen[owner].seq if owner in self._seen else 0) + self.bounds.seq_window
         if request_seq(rid) > limit:
             return "seq", f"{name} {rid!r}: seq above {limit}"
+        return None
+
+    def _check_rids(self, highest: tuple[tuple[str, int], ...], name: str) -> tuple[str, str] | None:
+        """`_check_rid` of the highest request of each owner in a table (`_highest_seqs`): a view lists many requests
+        of a few couriers, and the same table reaches every node outside the committee."""
+        roster, seen, window = self.roster, self._seen, self.bounds.seq_window
+        for owner, value in highest:
+            known = seen.get(owner)
+            if owner not in roster or value > (known.seq if known is not None else 0) + window:
+                return self._check_rid(f"{owner}#{value}", name)  # (its message)
         return None
 
     def _check_blocker(self, blocker: Blocker, clock_limit: int, name: str) -> tuple[str, str] | None:
@@ -221,3 +240,16 @@ class DropLog:
         self._once.add((key, sender))
         self.logger.error("%s: %s", self.node_id, text)
         return True
+
+
+@functools.lru_cache(maxsize=256)
+def _highest_seqs(table: tuple, column: int | None) -> tuple[tuple[str, int], ...]:
+    """(owner, highest seq) of the request ids of ``table`` (``column``: the id's index in each row; None: the rows
+    are ids); remembered by table, as one decoded message's tables are checked by every node that receives it."""
+    highest: dict[str, int] = {}
+    for row in table:
+        owner, _, seq = (row if column is None else row[column]).rpartition("#")
+        value = int(seq)
+        if value > highest.get(owner, -1):
+            highest[owner] = value
+    return tuple(highest.items())

@@ -8,6 +8,7 @@ that disagrees with the transport-level sender raise :class:`MalformedMessage`. 
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
@@ -21,6 +22,7 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "MAX_PATH",
     "MAX_TOKEN_CHARS",
+    "MAX_VIEW_ENTRIES",
     "MESSAGE_TYPES",
     "VERSION",
     "Blocker",
@@ -31,6 +33,7 @@ __all__ = [
     "Inquire",
     "MalformedMessage",
     "Message",
+    "OccupancyView",
     "Probe",
     "Queued",
     "Release",
@@ -54,6 +57,7 @@ MAX_AREAS = 1024
 MAX_PATH = 256
 MAX_INT = 2**53 - 1
 MAX_TOKEN_CHARS = 8192  # an operator's authorization of a force-release (certificate and signature, base64)
+MAX_VIEW_ENTRIES = 2048  # grants, and waiting requests, in one occupancy view (the 64 KiB bound usually binds first)
 
 
 class MalformedMessage(ProtocolError):
@@ -273,6 +277,22 @@ class SyncState(Message):
     TAG: ClassVar[str] = "state"
 
 
+@dataclass(frozen=True)
+class OccupancyView(Message):
+    """Committee voter → a node outside the committee: this voter's grants and waiting requests as [rid, ts, areas],
+    oldest first, and the requests it saw finish lately (``done``), for the receiver's planning only (never for
+    safety, docs/protocol.md "Occupancy views"). ``(inc, serial)`` orders one voter's views: ``inc`` its
+    incarnation, ``serial`` counts its views in it."""
+
+    inc: int
+    serial: int
+    grants: tuple[tuple[str, int, frozenset[str]], ...]
+    queue: tuple[tuple[str, int, frozenset[str]], ...]
+    done: tuple[str, ...] = ()
+
+    TAG: ClassVar[str] = "view"
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Request,
     Grant,
@@ -287,6 +307,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     ForceAck,
     Sync,
     SyncState,
+    OccupancyView,
 )
 _BY_TAG: dict[str, type[Message]] = {cls.TAG: cls for cls in MESSAGE_TYPES}
 _WIRE_NAMES = {"sender": "s", "lc": "c", "boot": "b"}
@@ -320,6 +341,10 @@ _KIND: dict[str, str] = {
     "votes": "votes",
     "boot": "int",
     "auth": "token",
+    "serial": "int",
+    "grants": "entries",
+    "queue": "entries",
+    "done": "rids",
 }
 _FIELDS: dict[type[Message], tuple[str, ...]] = {cls: tuple(f.name for f in fields(cls)) for cls in MESSAGE_TYPES}
 
@@ -333,10 +358,12 @@ def _to_json(kind: str, value: Any) -> Any:
         return sorted(value)
     if kind == "path":
         return [[b.courier, b.rid, b.ts] for b in value]
-    if kind == "holdings":
+    if kind in ("holdings", "entries"):
         return [[rid, ts, sorted(areas)] for rid, ts, areas in value]
     if kind in ("pairs", "votes"):
         return [list(item) for item in value]
+    if kind == "rids":
+        return list(value)
     return value
 
 
@@ -414,9 +441,11 @@ def _path(value: Any, where: str) -> tuple[Blocker, ...]:
     return tuple(out)
 
 
-def _holdings(value: Any, where: str) -> tuple[tuple[str, int, frozenset[str]], ...]:
-    if not isinstance(value, list) or len(value) > MAX_PATH:
-        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [rid, ts, areas] entries")
+def _holdings(
+    value: Any, where: str, limit: int = MAX_PATH
+) -> tuple[tuple[str, int, frozenset[str]], ...]:
+    if not isinstance(value, list) or len(value) > limit:
+        raise MalformedMessage(f"{where}: expected a list of at most {limit} [rid, ts, areas] entries")
     out = []
     for item in value:
         if not isinstance(item, list) or len(item) != 3:
@@ -425,6 +454,19 @@ def _holdings(value: Any, where: str) -> tuple[tuple[str, int, frozenset[str]], 
     if len({rid for rid, _, _ in out}) != len(out):
         raise MalformedMessage(f"{where}: repeated request id")
     return tuple(out)
+
+
+def _entries(value: Any, where: str) -> tuple[tuple[str, int, frozenset[str]], ...]:
+    return _holdings(value, where, MAX_VIEW_ENTRIES)
+
+
+def _rids(value: Any, where: str) -> tuple[str, ...]:
+    if not isinstance(value, list) or len(value) > MAX_VIEW_ENTRIES:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_VIEW_ENTRIES} request ids")
+    rids = tuple(_rid(item, where) for item in value)
+    if len(set(rids)) != len(rids):
+        raise MalformedMessage(f"{where}: repeated request id")
+    return rids
 
 
 def _pairs(value: Any, where: str) -> tuple[tuple[str, int], ...]:
@@ -458,7 +500,7 @@ def _token(value: Any, where: str) -> str:
 _PARSE = {
     "token": _token,
     "id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path, "holdings": _holdings, "pairs": _pairs,
-    "votes": _votes,
+    "votes": _votes, "entries": _entries, "rids": _rids,
 }
 _DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
 _EXPECTED_KEYS = {cls: frozenset({"v", "t", *(wire for _, wire, _ in layout)}) for cls, layout in _LAYOUT.items()}
@@ -472,8 +514,26 @@ _PARSERS = {
 _OWN_RID = (Relinquish, Held, Release)  # messages about the sender's own request
 
 
+#: Well-formed messages remembered by their bytes (`decode`): one message sent to many nodes (a request to the
+#: committee, an occupancy view to every node outside it) is parsed once per process, not once per receiver — what the
+#: simulator, with every node in one process, gains from. Bounded: at most this many × `MAX_MESSAGE_BYTES`.
+DECODE_CACHE_SIZE = 64
+
+
 def decode(data: bytes, sender: str | None = None) -> Message:
-    """Parse one wire message; ``sender`` (the transport-level sender, if known) must match its ``s`` field."""
+    """Parse one wire message; ``sender`` (the transport-level sender, if known) must match its ``s`` field. A
+    message is immutable, so equal bytes from the same sender give the same (remembered) object."""
+    if type(data) is bytes and len(data) <= MAX_MESSAGE_BYTES:  # (no hash of an oversized payload)
+        return _decode_bytes(data, sender)
+    return _decode(data, sender)
+
+
+@functools.lru_cache(maxsize=DECODE_CACHE_SIZE)
+def _decode_bytes(data: bytes, sender: str | None) -> Message:
+    return _decode(data, sender)  # (an exception is not cached: a malformed message costs its parse every time)
+
+
+def _decode(data: bytes, sender: str | None) -> Message:
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise MalformedMessage(f"expected bytes, got {type(data).__name__}")
     if len(data) > MAX_MESSAGE_BYTES:
@@ -507,4 +567,10 @@ def decode(data: bytes, sender: str | None = None) -> Message:
         raise MalformedMessage("probe path does not start at its initiator")
     if isinstance(message, Probe) and sender is not None and request_owner(message.via) == sender:
         raise MalformedMessage("probe sent about the sender's own request")
+    if isinstance(message, OccupancyView):
+        granted, waiting = {e[0] for e in message.grants}, {e[0] for e in message.queue}
+        if granted & waiting:
+            raise MalformedMessage("view lists a request both as granted and as waiting")
+        if (granted | waiting) & set(message.done):
+            raise MalformedMessage("view lists a request both as finished and as granted or waiting")
     return message

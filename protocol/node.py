@@ -26,20 +26,25 @@ object                  state and decisions                                     
 `Prober`                deadlock probe rounds and forwarding                                ``prober.py``
 `ForceReleaser`         force-release operations and their handling                         ``force_release.py``
 `Resync`                the start check against the peers, the recovery of lost state       ``recovery.py``
+`ViewPublisher` & co.   occupancy views out (a voter) and in (outside the committee)        ``occupancy.py``
 `NodeContext` & co.     membership, Lamport clock, incarnation, counters, the event         ``context.py``
 ======================  ==================================================================  ===================
 
-The core keeps three rules:
+The core keeps four rules:
 
 * **Rule 1 — one commit point.** Every entry point runs as one *event* (`_event`): the body and the messages it
   addressed to this node itself, then the commit of the event's batch, then the outputs are returned. If the
   commit fails, the node refuses every further call (memory would be ahead of disk).
 * **Rule 2 — deferred commits.** An event whose outputs assert nothing that must survive a crash (`_deferrable`:
-  only ``req``, ``queued``, ``inquire`` and ``probe`` messages, or a lazy `Granted` whose pending record is on disk)
+  only ``req``, ``queued``, ``inquire``, ``probe`` and ``view`` messages, or a lazy `Granted` whose pending record is
+  on disk)
   is not committed: its batch is kept, in order, and committed first thing with the next event that commits, or by
   `flush`.
 * **Rule 3 — dispatch.** A decoded message goes to exactly one role's handler (`_handlers`); messages for voters
-  reach only a voter, and votes count only from committee members (safety: majorities of one committee).
+  reach only a voter, and votes (and occupancy views) count only from committee members (safety: majorities of one
+  committee).
+* **Rule 4 — views last.** At the end of every event, after its local deliveries, a committee voter publishes its
+  occupancy view if one is due (`ViewPublisher.publish`); views are for planning only and never wait for a commit.
 
 Restart (`start`) restores each role from the store in a fixed order — the voter (and its reconciliation echo of
 every persisted vote), the force-release operations, the removal record, then the requester (withdrawal or recovery
@@ -71,6 +76,7 @@ from minifab.protocol.messages import (
     Inquire,
     MalformedMessage,
     Message,
+    OccupancyView,
     Probe,
     Queued,
     Release,
@@ -82,6 +88,7 @@ from minifab.protocol.messages import (
     VersionMismatch,
     decode,
 )
+from minifab.protocol.occupancy import ViewBoard, ViewPublisher
 from minifab.protocol.outputs import Granted, Output, Send
 from minifab.protocol.prober import Prober
 from minifab.protocol.recovery import Resync, check_state
@@ -93,9 +100,10 @@ __all__ = ["ReservationNode"]
 
 _log = logging.getLogger(__name__)
 
-_DEFERRABLE_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in ("req", "queued", "inquire", "probe"))
+_DEFERRABLE_TAGS = ("req", "queued", "inquire", "probe", "view")
+_DEFERRABLE_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in _DEFERRABLE_TAGS)
 _TO_VOTERS = frozenset({Request, Relinquish, Held, Release})  # handled by a voter only
-_FROM_VOTERS = frozenset({Grant, Queued, Inquire, ReleaseAck})  # counted only from a committee member
+_FROM_VOTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, OccupancyView})  # only from a committee member
 _DEFAULT_CONFIG = NodeConfig()
 
 
@@ -152,6 +160,8 @@ class ReservationNode:
         self._resync = Resync(
             ctx, config, self._rto, self._incarnations, self._requester, self._voter, self._new_identity
         )
+        self._publisher = ViewPublisher(ctx, config, self._voter)  # occupancy views out (a voter), occupancy.py
+        self._board = ViewBoard(ctx, config)  # and in (a node outside the committee)
         self._handlers: dict[type[Message], Callable[[Any, float], None]] = {
             Request: self._voter.on_request,
             Grant: self._requester.on_grant,
@@ -166,6 +176,7 @@ class ReservationNode:
             ForceAck: self._forcer.on_force_ack,
             Sync: self._resync.on_sync,
             SyncState: self._resync.on_state,
+            OccupancyView: self._on_view,
         }
 
     # ------------------------------------------------------------------------------------------------ views
@@ -232,6 +243,20 @@ class ReservationNode:
         ``voter_queue`` of `snapshot` without building the rest of it (the agents layer reads it often). The same
         object is returned until a grant or a waiting request changes."""
         return self._voter.voter_view()
+
+    def occupancy_view(self) -> VoterView:
+        """The grants and queue as (courier, areas), oldest first, that this courier's brain plans with: a committee
+        voter's own `voter_view`; for a node outside the committee, the merge of the fresh views the committee publishes
+        to it (``OccupancyView`` messages, ``occupancy.py``, docs/protocol.md "Occupancy views"; empty until the
+        first arrives). Planning only, never safety. The same object until it changes."""
+        if self.is_voter:
+            return self._voter.voter_view()
+        return self._board.view
+
+    @property
+    def occupancy_sources(self) -> tuple[str, ...]:
+        """The committee voters whose published views `occupancy_view` merges now (a voter: itself)."""
+        return (self.node_id,) if self.is_voter else self._board.sources
 
     def snapshot(self) -> dict[str, Any]:
         """A JSON-able view: what this courier holds and waits for, and what this voter granted."""
@@ -378,6 +403,8 @@ class ReservationNode:
             self._forcer.next_deadline(removed),
             self._voter.next_deadline(),
             self._resync.next_deadline(),
+            self._publisher.next_deadline(),
+            self._board.next_deadline(),
         )
         times = [t for t in candidates if t is not None]
         return min(times) if times else None
@@ -420,6 +447,7 @@ class ReservationNode:
         body()
         while ctx.local:
             self._dispatch(ctx.local.popleft(), now)
+        self._publisher.publish(now)  # occupancy views: planning only, never waits for the commit (Rule 2)
         batch = ctx.batch
         if batch and not ctx.must_commit and self._deferrable(ctx.out):
             self._deferred.ops.extend(batch.ops)  # kept in event order; committed before any later batch
@@ -492,3 +520,11 @@ class ReservationNode:
         self._forcer.tick(now, removed)
         self._voter.tick(now)
         self._resync.tick(now)
+        self._board.tick(now)
+
+    def _on_view(self, msg: OccupancyView, now: float) -> None:
+        """A committee voter's occupancy view: kept by a node outside the committee (a voter plans with its own)."""
+        if self.is_voter:
+            self._ctx.ignore("view_at_voter")
+            return
+        self._board.on_view(msg, now)

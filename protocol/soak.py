@@ -6,7 +6,12 @@
   settling phase and the **liveness check**: every request resolved, everything released, no voter state left.
   Safety is checked by the `Cluster` after every event.
 * :data:`SCENARIOS` / :func:`scenario_for` — the named scenario families ``minifab soak protocol`` rotates through.
-* :func:`uncontended_messages` — the message cost of one courier acquiring alone on a lossless network.
+* :func:`uncontended_messages` — the message cost of one courier acquiring alone on a lossless network (occupancy
+  views apart); :func:`uncontended_view_messages` — the occupancy views that acquisition costs.
+
+The ``defaults`` family runs what the agents layer runs: the committee of `config.default_committee`, lazy held
+and thrifty, under every fault; with a committee, the liveness check also asks that every node outside it ends
+planning with views of voting members that show nothing held or waiting.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from minifab.protocol.config import NodeConfig
+from minifab.protocol.config import NodeConfig, default_committee
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.errors import ProtocolError
 from minifab.protocol.node import ReservationNode
@@ -36,6 +41,7 @@ __all__ = [
     "run_seed",
     "scenario_for",
     "uncontended_messages",
+    "uncontended_view_messages",
 ]
 
 ACQUIRE_TAGS = ("req", "grant", "queued", "inquire", "relinquish", "held")
@@ -170,6 +176,8 @@ class ScenarioConfig:
 
     nodes: tuple[int, int] = (3, 5)  # inclusive range
     committee: tuple[int, int] | None = None  # voter committee size range (None: every node votes)
+    default_committee: bool = False  # the committee is `config.default_committee(roster)` (if no range is given)
+    remove_voters: bool = True  # the operator's removal may take a voter (else only a node outside the committee)
     areas: tuple[int, int] = (2, 5)
     conflict_probability: float = 0.35
     net: NetConfig = _DEFAULT_NET
@@ -212,6 +220,7 @@ class SimResult:
     lost_in_crash: int = 0
     recovered: int = 0  # lazy requests found pending at a restart and recovered from the voters
     storage_faults: dict[str, int] = field(default_factory=dict)  # amnesia / rollback faults injected
+    view_messages: int = 0  # occupancy views sent (planning only; not in ``messages``)
 
     @property
     def ok(self) -> bool:
@@ -236,6 +245,9 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
     if config.committee is not None:  # drawn only for committee families: the other families' seeds are unchanged
         low, high = config.committee
         voters = sorted(rng.sample(roster, rng.randint(min(low, n), min(high, n))))
+    elif config.default_committee:
+        drawn = default_committee(roster)
+        voters = None if drawn is None else list(drawn)
     cluster = Cluster(roster, relation, random.Random(rng.random()), config.net, config.node, voters=voters)
     log = SimLog(budget=dict.fromkeys(roster, config.workload.requests_per_courier))
     couriers: dict[str, RandomCourier] = {}
@@ -349,6 +361,9 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         # design (see docs/protocol.md), so remove a non-voter instead, if there is one.
         others = [x for x in roster if x not in voters]
         victim = fault_rng.choice(others) if others else None
+    if victim is not None and not config.remove_voters and (voters is None or victim in voters):
+        others = [x for x in roster if voters is not None and x not in voters]  # lazy held: see SCENARIOS
+        victim = fault_rng.choice(others) if others else None
     if victim is not None:
         removed.append(victim)
         when = fault_rng.uniform(0, config.fault_until)
@@ -404,6 +419,7 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
             liveness.append(f"voter {node} still queues {[q['request_id'] for q in snap['voter_queue']]}")
         if snap["releasing"]:
             liveness.append(f"{node} still releasing {snap['releasing']}")
+    liveness.extend(_views_converged(cluster, voters))
     unresolved = [rid for rid in log.open if rid.rpartition("#")[0] not in cluster.removed]
     if unresolved:
         liveness.append(f"requests never granted nor refused: {sorted(unresolved)}")
@@ -419,7 +435,7 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         refused=dict(log.refused),
         deadlocks=log.deadlocks,
         time_to_grant=log.time_to_grant,
-        messages=totals["sent"],
+        messages=totals["sent"] - totals["sent_view"],
         acquire_messages=sum(totals[f"sent_{tag}"] for tag in ACQUIRE_TAGS),
         malformed=totals["malformed"],
         events=cluster.loop.events,
@@ -430,7 +446,29 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         lost_in_crash=log.lost_in_crash,
         recovered=totals["recovering"],
         storage_faults=dict(storage_faults),
+        view_messages=totals["sent_view"],
     )
+
+
+def _views_converged(cluster: Cluster, voters: list[str] | None) -> list[str]:
+    """At the end (everything released): every running node outside the committee plans with views of running,
+    voting committee members (some: the network still loses messages, so one voter's last refreshes may all have
+    been lost), and they show nothing held or waiting."""
+    if voters is None:
+        return []
+    voting = {v for v in voters if v in cluster.nodes and not cluster.nodes[v].lost_state
+              and not cluster.nodes[v].checking_state}
+    problems = []
+    for node, instance in sorted(cluster.nodes.items()):
+        if instance.is_voter:
+            continue
+        sources = set(instance.occupancy_sources)
+        if not sources or not sources <= voting:
+            problems.append(f"{node} plans with the views of {sorted(sources)}, not of the voting committee"
+                            f" {sorted(voting)}")
+        elif instance.occupancy_view() != ((), ()):
+            problems.append(f"{node}'s occupancy view did not converge: {instance.occupancy_view()}")
+    return problems
 
 
 def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None = None) -> tuple[float, float]:
@@ -456,9 +494,30 @@ def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None 
         cluster.release("n0", frozenset({"A"}))
         cluster.run_until(cluster.loop.now + 0.1)
         after = cluster.total_counters()
-        acquire += middle["sent"] - before["sent"]
-        total += after["sent"] - before["sent"]
+        acquire += middle["sent"] - middle["sent_view"] - before["sent"] + before["sent_view"]
+        total += after["sent"] - after["sent_view"] - before["sent"] + before["sent_view"]
     return acquire / acquisitions, total / acquisitions
+
+
+def uncontended_view_messages(nodes: int, voters: int, acquisitions: int = 10, spacing: float = 0.1) -> float:
+    """Occupancy views sent per acquisition cycle (request, grant, release) of one courier alone on a lossless
+    network, cycles ``spacing`` s apart (the 1 s refreshes included): about 2·(N−K) from the changes — each voter
+    sends to its share of the N−K nodes outside the committee once per change, a grant and a release — plus
+    K·(N−K)·``spacing`` of refreshes (the 20 ms coalescing only matters under load)."""
+    relation = ConflictRelation(["A"])
+    roster = [f"n{i}" for i in range(nodes)]
+    cluster = Cluster(roster, relation, random.Random(0), NetConfig(drop=0.0, duplicate=0.0),
+                      voters=roster[nodes - voters :])
+    for node in roster:
+        cluster.start(node)
+    cluster.run_until(spacing)
+    before = cluster.total_counters()["sent_view"]
+    for _ in range(acquisitions):
+        cluster.request("n0", frozenset({"A"}))
+        cluster.run_until(cluster.loop.now + spacing / 2)
+        cluster.release("n0", frozenset({"A"}))
+        cluster.run_until(cluster.loop.now + spacing / 2)
+    return (cluster.total_counters()["sent_view"] - before) / acquisitions
 
 
 AMNESIA = 0.15
@@ -494,6 +553,13 @@ SCENARIOS: dict[str, ScenarioConfig] = {
     ),
     # thrifty requests (a quorum first, the rest on retransmission), with and without a committee
     "thrifty": ScenarioConfig(node=NodeConfig(thrifty=True), **_STORAGE_FAULTS),
+    # the defaults the agents layer runs: a committee of `default_committee` (every node when there are at most 5),
+    # lazy held and thrifty, every fault. Removals take only nodes outside the committee: with lazy held a voter gone
+    # for good can stall a recovery (liveness, never safety; docs/protocol.md "Lazy held").
+    "defaults": ScenarioConfig(
+        nodes=(3, 12), default_committee=True, node=NodeConfig(lazy_held=True, thrifty=True), crash_rate=4.0,
+        remove_voters=False, **_STORAGE_FAULTS,
+    ),
     "thrifty_committee": ScenarioConfig(
         nodes=(4, 9), committee=(3, 5), node=NodeConfig(thrifty=True, lazy_held=True), removal_probability=0.0,
         **_STORAGE_FAULTS,

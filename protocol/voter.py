@@ -35,7 +35,7 @@ Invariants:
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -45,6 +45,7 @@ from minifab.protocol.conflicts import ConflictIndex, ConflictRelation
 from minifab.protocol.context import Incarnations, NodeContext
 from minifab.protocol.messages import (
     MAX_PATH,
+    MAX_VIEW_ENTRIES,
     Blocker,
     Grant,
     Held,
@@ -55,16 +56,19 @@ from minifab.protocol.messages import (
     ReleaseAck,
     Relinquish,
     Request,
+    request_id,
     request_owner,
     request_seq,
 )
 from minifab.protocol.requester import RetransmitTimeout
 from minifab.protocol.store import Batch
 
-__all__ = ["Ballot", "Voter", "VoterView"]
+__all__ = ["Ballot", "ViewEntries", "Voter", "VoterView"]
 
 VoterView = tuple[tuple[tuple[str, frozenset[str]], ...], tuple[tuple[str, frozenset[str]], ...]]
 """This voter's grants and queue as (courier, areas), oldest first (`Voter.voter_view`)."""
+ViewEntries = tuple[tuple[tuple[str, int, frozenset[str]], ...], tuple[tuple[str, int, frozenset[str]], ...]]
+"""This voter's grants and queue as (rid, ts, areas), oldest first (`Voter.view_entries`)."""
 
 
 @dataclass
@@ -129,6 +133,12 @@ class Voter:
         self._status: dict[str, tuple[bool, tuple[str, ...]]] = {}
         self._dirty: set[str] = set()
         self._view: VoterView | None = None  # cache of `voter_view` (None: changed since)
+        self._entries: ViewEntries | None = None  # cache of `view_entries` (None: changed since)
+        self.view_version = 0  # grows whenever a grant or a waiting request changes (occupancy.py publishes then)
+        self.track_finished = False  # record `finished` (set by the publisher when someone reads it)
+        # requests finished here since the publisher last took them (a view's ``done``); bounded like a view (a
+        # voter that abstains sends none for as long as it abstains, and its first view after carries at most this)
+        self.finished: deque[str] = deque(maxlen=MAX_VIEW_ENTRIES)
         self._tombs: dict[str, set[int]] = {}  # requester -> finished seqs ≥ its low-water mark (persisted)
         self._low_water: dict[str, int] = {}  # requester -> every lower seq is finished (persisted, only grows)
         self._next_grant = 0  # the next vote number (persisted as meta next_grant)
@@ -163,6 +173,17 @@ class Voter:
                 tuple((b.requester, b.areas) for b in sorted(self._waiting.values(), key=lambda b: b.priority)),
             )
         return self._view
+
+    def view_entries(self) -> ViewEntries:
+        """This voter's grants and queue as ``(rid, ts, areas)``, oldest request first: what an ``OccupancyView``
+        carries (``occupancy.py``); the same object until a grant or a waiting request changes."""
+        if self._entries is None:
+            grants, waiting = (
+                tuple((b.rid, b.ts, b.areas) for b in sorted(table.values(), key=lambda b: b.priority))
+                for table in (self._grants, self._waiting)
+            )
+            self._entries = (grants, waiting)
+        return self._entries
 
     def snapshot_grants(self) -> list[dict[str, Any]]:
         """The ``voter_grants`` of a snapshot."""
@@ -404,6 +425,7 @@ class Voter:
                 if table is self._grants:
                     self._batch.delete_grant(rid)
                 del table[rid]
+                self._finish(rid)
         return highest
 
     # ------------------------------------------------------------------------------------------ scheduling
@@ -522,7 +544,8 @@ class Voter:
         every waiting request conflicting with them, and its own, must be computed again."""
         self._dirty.add(rid)
         self._dirty.update(self._waiting.conflicting_keys(areas))
-        self._view = None
+        self._view = self._entries = None
+        self.view_version += 1
 
     # ------------------------------------------------------------------------------------------ internals
     def _grant_message(self, ballot: Ballot) -> Grant:
@@ -548,9 +571,19 @@ class Voter:
                 if table is self._grants:
                     self._batch.delete_grant(rid)
                 del table[rid]
+                self._finish(rid)
 
     def _tombstone(self, requester: str, seq: int) -> None:
         if seq in self._tombs.get(requester, ()) or seq < self._low_water.get(requester, 0):
             return
         self._tombs.setdefault(requester, set()).add(seq)
         self._batch.add_tombstone(requester, seq)
+        self._finish(request_id(requester, seq))
+
+    def _finish(self, rid: str) -> None:
+        """Request ``rid`` is finished here (released, below a low-water mark, force-released): an occupancy view
+        says so (``done``), even if this voter never saw the request (thrifty), so that a node outside the
+        committee stops showing it from an older view of another voter."""
+        if self.track_finished:
+            self.finished.append(rid)
+            self.view_version += 1

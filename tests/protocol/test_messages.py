@@ -19,6 +19,7 @@ from minifab.protocol.messages import (
     Held,
     Inquire,
     MalformedMessage,
+    OccupancyView,
     Probe,
     Queued,
     Release,
@@ -82,6 +83,12 @@ def messages(draw):
             tuple(draw(entries)), tuple(draw(entries)),
             tuple(draw(st.lists(st.tuples(IDS, INTS), max_size=3))),
         )
+    if kind is OccupancyView:
+        entries = draw(st.lists(st.tuples(rids(), INTS, AREAS), max_size=6, unique_by=lambda e: e[0]))
+        cut = draw(st.integers(0, len(entries)))  # a request is granted or waiting at one voter, never both
+        done = draw(st.lists(rids(), max_size=4, unique=True).filter(lambda d: not {e[0] for e in entries} & set(d)))
+        return OccupancyView(sender, lc, draw(INTS), draw(INTS), tuple(entries[:cut]), tuple(entries[cut:]),
+                             tuple(done))
     return kind(sender, lc, draw(IDS), draw(IDS))
 
 

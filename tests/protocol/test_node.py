@@ -504,11 +504,15 @@ COMMITTEE = ("b", "c", "d")
 
 def test_committee_of_voters_grants_a_non_voter_with_two_messages_per_voter(manual) -> None:
     cluster = manual(ROSTER5, RELATION, NodeConfig(voters=COMMITTEE))
+    # the committee's occupancy views to the nodes outside it (a, e) are planning only: counted apart
+    assert sorted(w.to for w in cluster.wire if w.message.TAG == "view") == ["a"] * 3 + ["e"] * 3
+    cluster.wire.clear()
     rid = cluster.request("a", {"A"})  # a is not a voter
     assert sorted(w.to for w in cluster.wire) == list(COMMITTEE)  # only the committee hears the request
     cluster.deliver_all()
     assert granted(cluster, "a") == [Granted(rid, frozenset({"A"}))]
-    assert sum(n.counters["sent"] for n in cluster.nodes.values()) == 2 * len(COMMITTEE)
+    protocol = sum(n.counters["sent"] - n.counters["sent_view"] for n in cluster.nodes.values())
+    assert protocol == 2 * len(COMMITTEE)
     assert cluster.nodes["a"].quorum == 2 and cluster.nodes["a"].voter_grants() == {}
     rid_b = cluster.request("b", {"C"})  # a voter requests: its own vote is local
     cluster.deliver_all()

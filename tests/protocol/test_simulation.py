@@ -42,6 +42,7 @@ FAMILY_SEEDS = [
     ("lazy_committee", 60),
     ("thrifty", 60),
     ("thrifty_committee", 60),
+    ("defaults", 60),
 ]
 
 
@@ -58,6 +59,12 @@ def test_other_scenario_families_are_safe_and_live(family: str, seeds: int) -> N
         assert sum(r.crashes for r in results) > 0 and sum(len(r.removed) for r in results) > 0
     if family.startswith("lazy"):
         assert sum(r.recovered for r in results) > 0  # restarts found lazily held requests and recovered them
+    if family == "defaults":  # what the agents run: default_committee, lazy held, thrifty; every fault
+        assert {r.voters for r in results if r.nodes > 5} == {5} and all(r.voters == r.nodes for r in results
+                                                                         if r.nodes <= 5)
+        assert sum(r.recovered for r in results) > 0 and sum(r.view_messages for r in results) > 0
+        assert sum(r.storage_faults.get("amnesia", 0) + r.storage_faults.get("rollback", 0) for r in results) > 0
+        assert sum(r.crashes for r in results) > 0 and sum(r.partitions for r in results) > 0
 
 
 def test_ci_runs_at_least_2000_seeds() -> None:
