@@ -8,11 +8,13 @@ from typing import TYPE_CHECKING
 
 from minifab.agents.errors import InputError
 from minifab.agents.runtime.defaults import DEFAULT_PLANT, DEFAULT_REALTIME, PLANTS
-from minifab.protocol.keys import FactoryKeys, KeyNameError
+from minifab.protocol.config import DEFAULT_COMMITTEE_SIZE
+from minifab.protocol.keys import FactoryKeys, KeyNameError, check_name
 from minifab.protocol.zenoh_config import SessionSettings, file_mode, load_zenoh_file, parse_endpoints
 
 if TYPE_CHECKING:  # the heavy modules load when a command runs, not for --help
     from minifab.agents.monitor.auditor import AuditSettings
+    from minifab.agents.runtime.committee import ProtocolChoice
     from minifab.agents.runtime.launcher import FleetSpec
     from minifab.layouts.cache import CacheSettings
 
@@ -40,6 +42,56 @@ def settings_from(args: argparse.Namespace) -> AuditSettings:
     return AuditSettings(stuck_bound=args.stuck_bound, sync_window=args.sync_window)
 
 
+def add_committee_options(parser: argparse.ArgumentParser, *, voters_help: str = "") -> None:
+    """``--voters``, ``--committee-size``, ``--no-lazy-held``, ``--no-thrifty``: the voter committee and fast paths of
+    every node of a fleet (`runtime.committee.ProtocolChoice`; the same on `agent`, `up`, `run`, `demo` and
+    `simulate-fleet`)."""
+    group = parser.add_argument_group(
+        "voter committee and protocol paths (docs/agents.md, \"Voter committee and protocol paths\")")
+    which = group.add_mutually_exclusive_group()
+    which.add_argument("--voters", metavar="C1,C2,...|K",
+                       help="the voter committee: these couriers, or K couriers drawn from the roster (as "
+                            "--committee-size K)" + voters_help)
+    which.add_argument("--committee-size", metavar="K|all",
+                       help=f"K couriers drawn deterministically from the roster vote (spread over the sorted roster); "
+                            f"0 or 'all': every courier votes (default {DEFAULT_COMMITTEE_SIZE}, or every courier when "
+                            f"there are at most {DEFAULT_COMMITTEE_SIZE})")
+    group.add_argument("--no-lazy-held", action="store_true",
+                       help="write a request's record before its grant is reported (NodeConfig.lazy_held off; "
+                            "docs/protocol.md \"Lazy held\")")
+    group.add_argument("--no-thrifty", action="store_true",
+                       help="send a new request to every voter at once, not to a quorum first (NodeConfig.thrifty off)")
+
+
+def protocol_choice(args: argparse.Namespace) -> ProtocolChoice:
+    """The `ProtocolChoice` of `add_committee_options`' arguments (checked: `InputError` naming the option)."""
+    from minifab.agents.runtime.committee import ProtocolChoice
+
+    voters: tuple[str, ...] | None = None
+    size: int | None = DEFAULT_COMMITTEE_SIZE
+    text = getattr(args, "voters", None)
+    if text is not None and text.strip().isdigit():
+        size = int(text)
+        if size < 1:
+            raise InputError(f"--voters {text}: must be at least 1 (a committee of K couriers) or courier ids")
+    elif text is not None:
+        voters = tuple(dict.fromkeys(v.strip() for v in text.split(",") if v.strip()))
+        for name in voters:
+            check_name(name, "--voters entry")
+        if not voters:
+            raise InputError(f"--voters {text!r}: name at least one courier")
+    size_text = getattr(args, "committee_size", None)
+    if size_text is not None:
+        if size_text.strip().lower() == "all" or size_text.strip() == "0":
+            size = None
+        elif size_text.strip().isdigit():
+            size = int(size_text)
+        else:
+            raise InputError(f"--committee-size {size_text!r}: must be a number of couriers, 0 or 'all'")
+    return ProtocolChoice(voters=voters, committee_size=size, lazy_held=not getattr(args, "no_lazy_held", False),
+                          thrifty=not getattr(args, "no_thrifty", False))
+
+
 def add_fleet_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--factory", default="", help="factory name (default: a fresh one per run)")
     parser.add_argument("--workdir", metavar="DIR", help="folder for the agents' databases, recordings and logs "
@@ -59,6 +111,7 @@ def add_fleet_options(parser: argparse.ArgumentParser) -> None:
                              "scheduling; without CAP_SYS_NICE the agents fall back to normal scheduling)")
     add_plant_options(parser)
     add_cache_options(parser)
+    add_committee_options(parser)
 
 
 def add_plant_options(parser: argparse.ArgumentParser) -> None:
@@ -113,7 +166,8 @@ def spec_from(args: argparse.Namespace, *, seed: int | None) -> FleetSpec:
                      workdir=Path(args.workdir) if args.workdir else None, seed=seed, host=args.host, ports=ports,
                      realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed, cache=cache_settings(args),
                      zenoh_config=zenoh["config_file"],
-                     mode=zenoh["mode"] if args.mode or zenoh["config_file"] else None, tls=fleet_tls(args))
+                     mode=zenoh["mode"] if args.mode or zenoh["config_file"] else None, tls=fleet_tls(args),
+                     protocol=protocol_choice(args))
 
 
 def add_view_options(parser: argparse.ArgumentParser) -> None:

@@ -58,7 +58,7 @@ class Factory(FactoryHandle):
     async def start(self, couriers: int | None = None, *, starts: Mapping[str, str] | None = None,
                     missions: Mapping[str, Sequence[str]] | None = None, seed: int | None = None,
                     layout: str | Path | None = None, monitor: bool = False, go: bool = True,
-                    timeout: float = DEFAULT_TIMEOUT) -> Factory:
+                    timeout: float = DEFAULT_TIMEOUT, protocol: Any = None) -> Factory:
         """Launch the couriers and wait until all of them run.
 
         ``starts``: start station (or ``AREA@X,Y,THETA``) per courier id; without it ``couriers`` couriers
@@ -66,9 +66,11 @@ class Factory(FactoryHandle):
         courier; else random lifelong missions from ``seed``; neither: no missions. ``layout``: a file (relative to
         the test's folder) or a bundled layout name, default the ``minifab_layout`` marker's. ``monitor``: also run
         the live monitor process (``monitor.json`` in the run folder). ``go=False``: return once every courier
-        holds its start area, before anybody moves (set up faults, then `go`)."""
+        holds its start area, before anybody moves (set up faults, then `go`). ``protocol``: the committee and
+        protocol paths (`minifab.agents.runtime.committee.ProtocolChoice`; default: the agents' defaults, 5 voters
+        drawn from the roster, lazy held and thrifty on)."""
         __tracebackhide__ = True
-        await _blocking(self._start, couriers, starts, missions, seed, layout, monitor, timeout)
+        await _blocking(self._start, couriers, starts, missions, seed, layout, monitor, timeout, protocol)
         if go:
             await self.go(timeout)
         return self
@@ -86,8 +88,9 @@ class Factory(FactoryHandle):
         self._began = time.monotonic()
         return self
 
-    def _start(self, couriers, starts, missions, seed, layout, monitor, timeout) -> None:
+    def _start(self, couriers, starts, missions, seed, layout, monitor, timeout, protocol=None) -> None:
         from minifab.agents.planning.missions import courier_ids
+        from minifab.agents.runtime.committee import ProtocolChoice
         from minifab.agents.runtime.launcher import Fleet, FleetSpec
         from minifab.testing.ports import factory_ports
         from minifab.testing.relays import Relays
@@ -115,7 +118,7 @@ class Factory(FactoryHandle):
         spec = FleetSpec(layout=path, couriers=count, ids=ids, workdir=self.workdir, seed=seed if missions is None
                          else None, missions=missions, starts=starts, monitor=monitor, plant=self.plant,
                          ports=ports[: count + 1], test_faults=True, gossip=False,
-                         connect={c: self.relays.connect(c) for c in ids})
+                         connect={c: self.relays.connect(c) for c in ids}, protocol=protocol or ProtocolChoice())
         try:
             fleet = self.fleet = Fleet(spec)
         except BaseException:

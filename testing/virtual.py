@@ -32,9 +32,10 @@ class VirtualFactory(FactoryHandle):
 
     async def start(self, couriers: int | None = None, *, starts: Mapping[str, str] | None = None,
                     missions: Mapping[str, Sequence[str]] | None = None, seed: int | None = None,
-                    layout: str | Path | None = None) -> VirtualFactory:
+                    layout: str | Path | None = None, protocol: Any = None) -> VirtualFactory:
         """Choose the fleet (as the real `Factory.start`: scripted ``missions``, else random ones from ``seed``, else
-        none; courier ids are ``C1..Cn``, ``starts`` are stations). Nothing runs until `run`."""
+        none; courier ids are ``C1..Cn``, ``starts`` are stations; ``protocol``: the committee and protocol paths,
+        a `minifab.agents.runtime.committee.ProtocolChoice`, default the real agents'). Nothing runs until `run`."""
         __tracebackhide__ = True
         from minifab.layouts.loader import load_layout
 
@@ -49,7 +50,8 @@ class VirtualFactory(FactoryHandle):
         if ids and ids != expected:
             raise ValueError(f"start(): a virtual factory's couriers are {', '.join(expected)}, got {', '.join(ids)}")
         self._plan = {"layout": loaded, "path": path, "couriers": count, "starts": dict(starts or {}),
-                      "missions": {c: list(m) for c, m in (missions or {}).items()} or None, "seed": seed}
+                      "missions": {c: list(m) for c, m in (missions or {}).items()} or None, "seed": seed,
+                      "protocol": protocol}
         return self
 
     async def run(self, seconds: float) -> dict[str, Any]:
@@ -63,6 +65,8 @@ class VirtualFactory(FactoryHandle):
         from minifab.agents import recording as rec
         from minifab.agents.fleet.simulation import FleetConfig, FleetSim
         from minifab.agents.planning.missions import ScriptedMissions, StartPlace
+        from minifab.agents.runtime.committee import ProtocolChoice
+        from minifab.protocol.config import NodeConfig
 
         plan = self._plan
         if plan is None:
@@ -80,8 +84,11 @@ class VirtualFactory(FactoryHandle):
         self.workdir.mkdir(parents=True, exist_ok=True)
         recording = self.workdir / f"virtual-{len(self._sims) + 1}.jsonl"
         with recording.open("wb") as handle:
-            sim = FleetSim(layout, FleetConfig(couriers=plan["couriers"], sim_seconds=seconds, seed=plan["seed"] or 0,
-                                               audit="records"),
+            protocol = plan["protocol"] or ProtocolChoice()
+            config = FleetConfig(couriers=plan["couriers"], sim_seconds=seconds, seed=plan["seed"] or 0,
+                                 audit="records", voters=protocol.fleet_voters(),
+                                 node=NodeConfig(lazy_held=protocol.lazy_held, thrifty=protocol.thrifty))
+            sim = FleetSim(layout, config,
                            missions=missions, places=places, sink=lambda r: handle.write(rec.encode(r)))
             summary = sim.run()
         self._sims.append(sim)

@@ -8,9 +8,11 @@ import math
 from minifab.agents.errors import InputError
 from minifab.agents.options import (
     add_cache_options,
+    add_committee_options,
     add_tls_options,
     add_zenoh_options,
     cache_settings,
+    protocol_choice,
     zenoh_options,
 )
 from minifab.agents.runtime.agent import AgentSettings, default_paths, roster_of, run_agent
@@ -72,6 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "slow control loop; docs/testing.md); only the process that started the agent can send "
                              "them")
     add_cache_options(parser)
+    add_committee_options(parser, voters_help="; every agent of a factory must be given the same committee")
     parser.set_defaults(func=run)
 
 
@@ -92,11 +95,14 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
     listen = parse_endpoints(args.listen, "--listen")
     connect = parse_endpoints(args.connect, "--connect")
     db, record = default_paths(factory, courier, args.db, args.record)
+    roster = roster_of(args.roster, courier)
+    protocol = protocol_choice(args)
+    protocol.committee(roster)  # an explicit voter outside the roster: refused now, naming it
     missions = None
     if args.missions is not None:
         missions = tuple(s.strip() for s in args.missions.split(",") if s.strip())
     return AgentSettings(
-        layout=layout, courier=courier, roster=roster_of(args.roster, courier), start=args.start, db=db,
+        layout=layout, courier=courier, roster=roster, start=args.start, db=db, protocol=protocol,
         record=record, factory=factory,
         session=SessionSettings(listen=listen, connect=connect, multicast_scouting=args.multicast,
                                 gossip_scouting=not args.no_gossip, **zenoh_options(args)),

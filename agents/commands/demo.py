@@ -18,12 +18,14 @@ from pathlib import Path
 from minifab.agents.errors import InputError
 from minifab.agents.options import (
     add_cache_options,
+    add_committee_options,
     add_fleet_tls_options,
     add_plant_options,
     add_view_options,
     add_zenoh_options,
     cache_settings,
     fleet_tls,
+    protocol_choice,
     start_view,
     zenoh_options,
 )
@@ -46,6 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_zenoh_options(parser)
     add_fleet_tls_options(parser)
     add_view_options(parser)
+    add_committee_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     layout_path = bundled_layout("minifactory")
     spec = FleetSpec(layout=layout_path, couriers=args.couriers, factory="demo", workdir=out / "agents",
-                     tls=fleet_tls(args),
+                     tls=fleet_tls(args), protocol=protocol_choice(args),
                      seed=args.seed, realtime=args.realtime, plant=args.plant, plant_seed=args.plant_seed,
                      cache=cache_settings(args), zenoh_config=zenoh["config_file"],  # type: ignore[arg-type]
                      mode=zenoh["mode"] if args.mode or zenoh["config_file"] else None)  # type: ignore[arg-type]

@@ -1,6 +1,8 @@
 """`minifab simulate-fleet LAYOUT --couriers N --sim-seconds S --seed K [--voters K] [--record FILE.jsonl]
 [--json SUMMARY.json]`: the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of
-`minifab run`."""
+`minifab run`. The committee and protocol paths are the real agents' (`--voters`, `--committee-size`,
+`--no-lazy-held`, `--no-thrifty`, `agents/options.py`): by default 5 voters drawn from the roster, lazy held and
+thrifty on."""
 
 from __future__ import annotations
 
@@ -14,8 +16,10 @@ from minifab.agents import recording as rec
 from minifab.agents.brain.config import BrainConfig
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.agents.options import add_committee_options, protocol_choice
 from minifab.agents.progress import progress_bar
 from minifab.layouts.loader import load_layout, resolve_layout
+from minifab.protocol.config import NodeConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,8 +28,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--couriers", type=int, required=True, metavar="N")
     parser.add_argument("--sim-seconds", type=float, required=True, metavar="S", help="simulated duration (s)")
     parser.add_argument("--seed", type=int, default=0, metavar="K", help="seed of missions, starts and network")
-    parser.add_argument("--voters", type=int, default=None, metavar="K",
-                        help="voter committee of K couriers spread over the roster (default: every courier votes)")
     parser.add_argument("--record", metavar="FILE.jsonl", help="write the run's recording (JSON Lines)")
     parser.add_argument("--json", metavar="SUMMARY.json", help="write the summary as JSON")
     parser.add_argument("--audit", choices=("auto", "records", "fast"), default="auto",
@@ -35,14 +37,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
     parser.add_argument("--avoid-cycles", action="store_true",
                         help="make no request that closes a known wait-for cycle (BrainConfig.avoid_cycles)")
+    add_committee_options(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.couriers < 1 or not args.sim_seconds > 0:
         raise InputError("simulate-fleet: --couriers must be ≥ 1 and --sim-seconds > 0")
-    if args.voters is not None and args.voters < 1:
-        raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {args.voters}")
+    protocol = protocol_choice(args)
     layout = load_layout(resolve_layout(args.layout))
     bar = None if args.quiet else progress_bar(math.ceil(args.sim_seconds), "simulate-fleet", unit="sim s")
 
@@ -54,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
             bar(min(bar.total, max(0, math.floor(float(match.group(1))))))
 
     config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
-                         voters=args.voters, progress=None if bar is None else progress,
+                         voters=protocol.fleet_voters(), progress=None if bar is None else progress,
+                         node=NodeConfig(lazy_held=protocol.lazy_held, thrifty=protocol.thrifty),
                          brain=BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles))
     handle = None
     sink = None

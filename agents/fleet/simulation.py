@@ -12,6 +12,11 @@ at the agent's control period, but taken from a `TrajectoryCache` instead of ste
   step that is a multiple of `FleetConfig.handover_quantum` control periods (10 ms), which bounds the number of
   distinct entry states; on-time grants hand over exactly where the real agent would.
 
+Protocol: by default the real agents' (`runtime.committee`): a committee of 5 voters drawn by `default_committee`,
+lazy held and thrifty on (`FleetConfig.voters`, `FleetConfig.node`). Every brain plans with its own node's
+`occupancy_view` (`runtime.occupancy_feed.OccupancyFeed`, as a real agent): outside the committee, the views the
+committee publishes over the simulated network, never another courier's memory.
+
 Checks: every record (grant/release/request/withdraw/mission/deadlock, and states every 10 ms when
 ``audit="records"``) goes through the monitor's `Auditor`. For large runs (``audit="fast"``) state records are not
 generated; collisions are checked vectorised at every 10 ms sample (bounding boxes, then the exact separating-axis
@@ -34,16 +39,17 @@ from minifab.agents import recording as rec
 from minifab.agents.brain.actions import BrainOutput, ReleaseAreas, RequestAreas, WithdrawRequest
 from minifab.agents.brain.brain import CourierBrain
 from minifab.agents.brain.config import BrainConfig
-from minifab.agents.brain.occupancy import Occupancy, occupancy_from_view
 from minifab.agents.errors import InputError
 from minifab.agents.fleet.trajectories import MODE_CODES, Trajectory, TrajectoryCache
 from minifab.agents.monitor.auditor import AuditGeometry, Auditor, AuditSettings
 from minifab.agents.planning.missions import RandomMissions, StartPlace, courier_ids, start_places
 from minifab.agents.planning.planner import RoutePlanner
+from minifab.agents.runtime.committee import DEFAULT_LAZY_HELD, DEFAULT_THRIFTY
+from minifab.agents.runtime.occupancy_feed import OccupancyFeed
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.geometry import footprint_corners, rectangles_separated
 from minifab.layouts.model import Layout
-from minifab.protocol.config import NodeConfig
+from minifab.protocol.config import DEFAULT_COMMITTEE_SIZE, NodeConfig, default_committee
 from minifab.protocol.node import ReservationNode
 from minifab.protocol.outputs import Deadlock, Send
 from minifab.protocol.simnet import EventLoop, NetConfig, SimNetwork
@@ -65,11 +71,14 @@ class FleetConfig:
     handover_quantum: int = 10  # control periods: late hand-overs happen on this grid
     window: float = 1.0  # s of samples checked (and written) at once
     net: NetConfig = FLEET_NET
-    node: NodeConfig = field(default_factory=NodeConfig)
+    # the agents' defaults (`runtime.committee`): lazy held and thrifty on; the committee is ``voters``
+    node: NodeConfig = field(default_factory=lambda: NodeConfig(lazy_held=DEFAULT_LAZY_HELD, thrifty=DEFAULT_THRIFTY))
     brain: BrainConfig = field(default_factory=BrainConfig)
     audit: str = "auto"  # "records" | "fast" | "auto"
     wait_bound: float = 60.0  # s: the documented bound on any single wait for a grant
-    voters: int | None = None  # size K of the voter committee (None: every courier votes); see `committee`
+    # the voter committee, as the real agents': K couriers drawn by `default_committee` (default 5, or all when there
+    # are at most 5), these couriers (a tuple of ids), or None: every courier votes; see `committee`
+    voters: int | tuple[str, ...] | None = DEFAULT_COMMITTEE_SIZE
     progress: Callable[[str], None] | None = None
 
 
@@ -137,15 +146,12 @@ class FleetSim:
                                  config=config.brain, controllers=checkers, wait_for_go=True)
             node = ReservationNode(cid, self.ids, self.conflicts, MemoryStore(), config.node, voters=self.voters)
             self.units[cid] = _Unit(cid, brain, node, place)
-        # A courier's brain reads the occupancy its own node knows as a voter; a non-voter reads that of a committee
-        # voter (docs/fleet-sim.md, "Voter committee").
-        members = self.units[self.ids[0]].node.voters  # the committee (also when given as config.node.voters)
-        self._views: dict[str, ReservationNode] = {}  # courier -> the node whose voter state its brain reads
-        for index, cid in enumerate(self.ids):
-            unit = self.units[cid]
-            view = unit.node if unit.node.is_voter else self.units[members[index % len(members)]].node
-            self._views[cid] = view
-            unit.brain.occupancy_source = self._occupancy_of(cid, view)
+        # Every brain plans with its own node's occupancy view, as a real agent's (`runtime.occupancy_feed`): a
+        # committee voter's own grants and queue, a non-member's as the committee publishes them to it over the
+        # simulated network (docs/fleet-sim.md, "Voter committee").
+        self.feeds = {cid: OccupancyFeed(unit.node, cid) for cid, unit in self.units.items()}
+        for cid, unit in self.units.items():
+            unit.brain.occupancy_source = self.feeds[cid].refresh
         self._records: list[tuple[float, int, rec.Record]] = []
         self._seq = 0
         self.node_overlaps = 0
@@ -156,20 +162,6 @@ class FleetSim:
         self.handovers = {"on_time": 0, "late": 0, "at_rest": 0}
         self.window_end = 0.0
         self._held_view: dict[str, set[str]] = {}
-
-    @staticmethod
-    def _occupancy_of(cid: str, node: ReservationNode):
-        """What ``node`` (courier ``cid``'s own node if it votes, else a committee voter's) knows of the others (its
-        voter grants and queue), for courier ``cid``'s brain; built again only when that view changed."""
-        last: list = [None, None]  # the voter view seen last, the occupancy built from it
-
-        def source() -> Occupancy:
-            view = node.voter_view()
-            if last[0] is not view:
-                last[0], last[1] = view, occupancy_from_view(view, cid)
-            return last[1]
-
-        return source
 
     @staticmethod
     def conflicts_of(layout: Layout):
@@ -196,6 +188,8 @@ class FleetSim:
         for action in out.actions:
             if isinstance(action, RequestAreas):
                 _, outs = unit.node.request(action.areas, now)
+                if unit.node.flush_after_request:  # lazy held: the record is written while the request travels,
+                    outs = [*outs, *unit.node.flush(now)]  # as `NodeRunner.submit` does
             elif isinstance(action, ReleaseAreas):
                 outs = unit.node.release(action.areas, now)
             elif isinstance(action, WithdrawRequest):
@@ -218,7 +212,7 @@ class FleetSim:
                 continue
             busy = None
             if isinstance(item, Deadlock):
-                busy = voter_occupancy(self._views[unit.id], unit.id)
+                busy = self.feeds[unit.id].refresh()
             before = frozenset(unit.node.held)
             self._execute(unit, unit.brain.on_protocol(self.loop.now, item, busy))
             if unit.node.held - before:
@@ -528,6 +522,10 @@ class FleetSim:
             "longest_stop_s": round(max(s["longest_stop_s"] for s in stats), 6),
             "events": self.loop.events,
             "messages_delivered": self.network.delivered,
+            "occupancy": {group: {key: sum(f.stats[key] for c, f in self.feeds.items() if c in members)
+                                  for key in ("updates", "nonempty")} for group, members in (
+                ("voters", set(self.units[self.ids[0]].node.voters)),
+                ("non_members", {c for c, u in self.units.items() if not u.node.is_voter}))},
             "checks": {"node_reservation_overlaps": self.node_overlaps, "fast_collisions": self.fast_collisions,
                        "fast_area_violations": self.fast_area_violations, "examples": self.examples},
             "auditor": {k: audit[k] for k in ("stuck", "missions_started", "withdrawn_requests",
@@ -537,20 +535,21 @@ class FleetSim:
         return out
 
 
-def voter_occupancy(node: ReservationNode, me: str) -> Occupancy:
-    """`occupancy_from_snapshot(node.snapshot(), me)` (the same mappings, in the same order) from the node's
-    `voter_view`, without building the whole snapshot."""
-    return occupancy_from_view(node.voter_view(), me)
-
-
-def committee(ids: list[str], size: int | None) -> tuple[str, ...] | None:
-    """The voter committee of a fleet: ``size`` couriers spread evenly over the roster (``ids[i · N // K]``), or
-    ``None`` (every courier votes) when ``size`` is ``None`` or ≥ N."""
-    if size is None or size >= len(ids):
+def committee(ids: list[str], voters: int | tuple[str, ...] | None) -> tuple[str, ...] | None:
+    """The voter committee of a fleet, as the real agents draw it (`runtime.committee.ProtocolChoice`): ``voters``
+    K couriers by `default_committee` (spread over the sorted roster; ``None`` when K ≥ N), or these couriers (a tuple
+    of ids), or ``None``: every courier votes."""
+    if voters is None:
         return None
-    if size < 1:
-        raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {size}")
-    return tuple(ids[i * len(ids) // size] for i in range(size))
+    if isinstance(voters, tuple):
+        unknown = [v for v in voters if v not in ids]
+        if not voters or unknown:
+            raise InputError(f"simulate-fleet: --voters {','.join(voters)}: {', '.join(unknown) or 'empty'} not in "
+                             f"the roster")
+        return tuple(dict.fromkeys(voters))
+    if voters < 1:
+        raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {voters}")
+    return default_committee(ids, voters)
 
 
 def simulate_fleet(layout: Layout, config: FleetConfig, **kwargs) -> dict[str, Any]:

@@ -61,13 +61,14 @@ import zenoh
 from minifab.agents import recording as rec
 from minifab.agents.brain.actions import BrainOutput, ReleaseAreas, RequestAreas, WithdrawRequest
 from minifab.agents.brain.brain import CourierBrain
-from minifab.agents.brain.occupancy import Occupancy, occupancy_from_snapshot, occupancy_from_view
 from minifab.agents.brain.plant import plant_courier_brain
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import RandomMissions, ScriptedMissions
+from minifab.agents.runtime.committee import ProtocolChoice
 from minifab.agents.runtime.control_loop import ControlLoop, IdealPlant, PlanarPlant
 from minifab.agents.runtime.defaults import DEFAULT_PLANT, PLANTS
 from minifab.agents.runtime.faults import Faults
+from minifab.agents.runtime.occupancy_feed import OccupancyFeed
 from minifab.agents.runtime.peer_watch import DEFAULT_NO_PEER_WARNING, PeerWatch, tried_text
 from minifab.agents.runtime.pose_store import (
     PhysicalState,
@@ -129,7 +130,7 @@ class AgentSettings:
     test_faults: bool = False  # accept test-only ``fault ...`` lines on stdin (`runtime.faults`)
     cache: CacheSettings = field(default_factory=CacheSettings)  # the layout certification cache (`layouts.cache`)
     no_peer_warning: float = DEFAULT_NO_PEER_WARNING  # s alone before a `no_peer` line (`peer_watch`; 0: never)
-
+    protocol: ProtocolChoice = field(default_factory=ProtocolChoice)  # committee, lazy held, thrifty (`committee`)
 
 
 def emit(event: str, t: float, **fields: Any) -> None:
@@ -210,10 +211,8 @@ class Agent:
         self.cache_state = CacheState.OFF  # what the certification cache did for this process's layout
         self._tasks: set[asyncio.Task] = set()  # the running tasks of `_group` (cancelled on a clean stop)
         self._group: asyncio.TaskGroup | None = None  # open while the agent runs (`run`)
-        self._occupancy = Occupancy()  # the node's voter view as the brain reads it (`_refresh_occupancy`)
-        self._occupancy_view: object = None
+        self.occupancy: OccupancyFeed | None = None  # what the brain plans with: the node's `occupancy_view`
         self.faults = Faults() if settings.test_faults else None  # test-only faults, from stdin only
-
         self.peer_watch: PeerWatch | None = None  # the no-peer warning (`_watch_peers`)
 
     # --- records ------------------------------------------------------------------------------------------
@@ -233,7 +232,7 @@ class Agent:
         if isinstance(event, Granted | Refused | Released):
             self.inbox.put((event, None))
         elif isinstance(event, Deadlock):
-            self.inbox.put((event, occupancy_from_snapshot(self.node.snapshot(), self.id)))
+            self.inbox.put((event, self.occupancy.refresh()))
         elif isinstance(event, IdentityConflict) and event.newer:  # the older process keeps the id
             self._spawn(self._identity_stop(event.claim))
         elif isinstance(event, StoreFailed):  # the node answers nothing more: this courier stops where it is
@@ -419,13 +418,15 @@ class Agent:
                 parse_start(layout, settings.start)
         mission_source(layout, settings, persisted)
         conflicts = conflict_relation(layout)
+        node_config = settings.protocol.node_config(settings.roster)  # an unknown --voters id: refused here
         try:
             settings.db.parent.mkdir(parents=True, exist_ok=True)
         except OSError as error:
             raise InputError(f"--db {settings.db}: cannot create its folder: {error.strerror}") from None
         store = SqliteStore(settings.db)
-        self.node = ReservationNode(self.id, settings.roster, conflicts, store,
+        self.node = ReservationNode(self.id, settings.roster, conflicts, store, node_config,
                                     force_authority=authority_of(settings.session.tls))
+        self.occupancy = OccupancyFeed(self.node, self.id)
         transport = ZenohTransport(settings.factory, self.id, settings.roster, settings.session)
         self.runner = NodeRunner(self.node, transport, on_output=self.on_output, after_step=self._refresh_occupancy)
         header = rec.Header(layout=str(settings.layout), footprint=tuple(layout.courier.footprint),
@@ -477,9 +478,8 @@ class Agent:
             if settings.wait_go:
                 await self.go.wait()
         brain, plant, first, incarnation = self._start_brain(layout, persisted)
-        if self.node.is_voter:  # the brain reads what this voter knows of the others (as in the fleet simulation)
-            self._refresh_occupancy()
-            brain.occupancy_source = self._read_occupancy
+        self._refresh_occupancy()  # the brain reads the node's occupancy view (as in the fleet simulation)
+        brain.occupancy_source = self.occupancy.read
         self.control = ControlLoop(brain, plant, self.clock.now, self.post, dt=settings.dt, first=first,
                                    counters=self.counters, inbox=self.inbox, incarnation=incarnation,
                                    realtime=settings.realtime, faults=self.faults)
@@ -508,20 +508,11 @@ class Agent:
         raise StoreFailure(f"courier {self.id} stops where it is, holding {sorted(self.node.held)}: {message}")
 
     def _refresh_occupancy(self) -> None:
-        """After every node step (`NodeRunner.after_step`): publish this voter's grants and queue if they changed
-        (advice for the brain's liveness rules: planning around others, make-way, hold-back, its own cycle checks;
-        safety never depends on it)."""
-        node = self.node
-        if node is None or not node.is_voter:
-            return
-        view = node.voter_view()
-        if view is not self._occupancy_view:
-            self._occupancy_view = view
-            self._occupancy = occupancy_from_view(view, self.id)  # one reference swap: atomic for the reader
-
-    def _read_occupancy(self) -> Occupancy:
-        """The brain's `occupancy_source` (control thread): the last published view, never the node itself."""
-        return self._occupancy
+        """After every node step (`NodeRunner.after_step`): publish the node's occupancy view (its own voter's, or
+        the committee's as published to it) to the brain if it changed (`runtime.occupancy_feed`; advice for the
+        brain's liveness rules, safety never depends on it)."""
+        if self.occupancy is not None:
+            self.occupancy.refresh()
 
     async def place(self, area: str) -> None:
         """Acquire the start area (the courier stands in it) before the brain may plan any move."""
@@ -593,8 +584,9 @@ class Agent:
         if self.node is not None:
             with contextlib.suppress(Exception):
                 self.node.store.close()
-        emit("bye", t, courier=self.id, loop=self.loop_stats(),
-             missions_done=self.counters["missions_done"], telemetry_errors=self.telemetry_errors)
+        emit("bye", t, courier=self.id, loop=self.loop_stats(), missions_done=self.counters["missions_done"],
+             telemetry_errors=self.telemetry_errors, voter=self.node is not None and self.node.is_voter,
+             occupancy=self.occupancy.stats if self.occupancy is not None else None)
 
 
 def first_error(failed: BaseExceptionGroup) -> BaseException:
@@ -641,9 +633,10 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
                   stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
                   wait_go: bool = False, plant: str | None = None, plant_seed: int = 0,
                   test_faults: bool = False, gossip: bool = True, zenoh_args: Sequence[str] = (),
-                  cache: CacheSettings | None = None) -> list[str]:
+                  cache: CacheSettings | None = None, protocol: Sequence[str] = ()) -> list[str]:
     """The command line of one agent process (used by the launcher and the tests); ``zenoh_args``: its
-    ``--zenoh-config``/``--mode`` (`options.zenoh_argv`)."""
+    ``--zenoh-config``/``--mode`` (`options.zenoh_argv`); ``protocol``: its committee and fast paths
+    (`ProtocolChoice.argv`; none: the defaults, derived from the roster)."""
     cmd = [sys.executable, "-m", "minifab.agents", "agent", "--layout", str(layout), "--id", courier,
            "--roster", ",".join(roster), "--factory", factory, "--db", str(db), "--record", str(record),
            "--t0", repr(t0)]
@@ -677,8 +670,7 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
         cmd.append("--no-cache")
     elif cache is not None and cache.directory is not None:
         cmd += ["--cache-dir", str(cache.directory)]
-
-    cmd += list(zenoh_args)
+    cmd += [*zenoh_args, *protocol]
     return cmd
 
 

@@ -23,7 +23,8 @@ and access rules hold unchanged: no process speaks for a courier but with that c
 
 The spec file (written by the launcher, `runtime.launcher.Fleet`): ``{"version": 1, "realtime": PRIO,
 "stop_on_eof": bool, "couriers": [AGENT, ...]}``, each AGENT the `agent.AgentSettings` of one courier in JSON
-(`settings_json`, `settings_from_json`).
+(`settings_json`, `settings_from_json`), its ``protocol`` the committee the launcher resolved for the whole roster
+(`runtime.committee.ProtocolChoice.as_json`; a spec without it: the defaults).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from typing import Any
 from minifab.agents import recording as rec
 from minifab.agents.errors import InputError
 from minifab.agents.runtime.agent import REALTIME_NICE, SWITCH_INTERVAL, Agent, AgentSettings, emit
+from minifab.agents.runtime.committee import ProtocolChoice
 from minifab.agents.runtime.hosted_control import BATCH_FROM, HostedControl
 from minifab.control.errors import ControlError
 from minifab.layouts.cache import CacheSettings
@@ -83,6 +85,8 @@ def settings_json(settings: AgentSettings, *, tls_folder: Path | None = None, al
         elif f.name == "cache":
             value = {"directory": str(value.directory) if value.directory is not None else None,
                      "enabled": value.enabled}
+        elif f.name == "protocol":
+            value = value.as_json()
         elif isinstance(value, Path):
             value = str(value)
         elif isinstance(value, tuple):
@@ -106,7 +110,8 @@ def settings_from_json(data: dict, where: str) -> AgentSettings:
             identity.expect(courier, "courier")
             session["tls"] = TlsSession(identity, factory, roster)
         cache = data["cache"]
-        values = {**data, "session": SessionSettings(**session), "roster": roster,
+        protocol = ProtocolChoice.from_json(data["protocol"]) if "protocol" in data else ProtocolChoice()
+        values = {**data, "session": SessionSettings(**session), "roster": roster, "protocol": protocol,
                   "cache": CacheSettings(Path(cache["directory"]) if cache["directory"] else None,
                                          bool(cache["enabled"]))}
         for name in ("layout", "db", "record"):

@@ -34,6 +34,7 @@ from typing import Any
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import courier_ids, start_places
 from minifab.agents.runtime.agent import AgentSettings, agent_command
+from minifab.agents.runtime.committee import ProtocolChoice
 from minifab.agents.runtime.defaults import DEFAULT_PLANT
 from minifab.agents.runtime.hosts import MONITOR, HostsPlan
 from minifab.agents.runtime.supervisor import EXITED, Child, ChildExited, Supervisor
@@ -84,6 +85,7 @@ class FleetSpec:
     hosts: HostsPlan | None = None  # which host runs each process (`runtime.hosts`; the commands are printed)
     tls: Path | None = None  # the factory PKI folder (`minifab pki init`): mutual TLS, identity folder tls/<name> each
     per_process: int = 1  # couriers per process: 1 each (the default); K > 1: agent hosts of K (`runtime.host`)
+    protocol: ProtocolChoice = field(default_factory=ProtocolChoice)  # committee, lazy held, thrifty (`committee`)
 
 
 def start_spec(place: Any) -> str:
@@ -117,6 +119,8 @@ class Fleet:
             CacheSettings(directory=default_cache_dir())
         self.layout = layout or load_layout(spec.layout, certify_goals=False)
         self.ids = list(spec.ids) if spec.ids else courier_ids(spec.couriers)
+        #: The committee and fast paths of every agent, resolved once for the roster and passed to each explicitly.
+        self.protocol = spec.protocol.resolved(self.ids)
         self.factory = spec.factory or f"run{os.getpid()}x{int(time.time() * 1000) % 10**8}"
         # Children in their own session (Ctrl-C reaches the launcher only); the run folder is kept.
         self.supervisor = Supervisor(workdir=spec.workdir, temp_prefix="minifab-run-", keep_temp=True,
@@ -189,7 +193,7 @@ class Fleet:
                              stats_every=spec.stats_every, realtime=spec.realtime, wait_go=True,
                              plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
                              gossip=spec.gossip, zenoh_args=[*self._zenoh_args(), *self._tls_args(cid)],
-                             cache=self.cache)
+                             cache=self.cache, protocol=self.protocol.argv(self.ids))
 
     def _host_cmd(self, name: str, first: int, members: Sequence[str]) -> list[str]:
         """The command line of agent host ``name`` (couriers ``members``, the first at index ``first``): its spec
@@ -213,7 +217,7 @@ class Fleet:
                 missions=tuple(missions) if missions is not None else None,
                 seed=spec.seed if spec.missions is None else None, stats_every=spec.stats_every,
                 realtime=spec.realtime, plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
-                cache=self.cache)
+                cache=self.cache, protocol=self.protocol)
             couriers.append(settings_json(settings, tls_folder=self.identities.get(cid)))
         path = write_spec(self.workdir / f"{name}.json", couriers, realtime=spec.realtime)
         return [sys.executable, "-m", "minifab.agents", "host", str(path)]

@@ -148,7 +148,7 @@ def bench_one(
         contended_wall = time.monotonic() - begin
         c_lat = [x for d in contended for x in d["latencies_ms"]]
         c_types = _diff(_message_totals(fleet), before) if contended else {}
-        c_messages = sum(c_types.values())
+        c_messages = sum(v for k, v in c_types.items() if k != "view")
         overlaps = count_overlaps([tuple(iv) for d in contended for iv in d["intervals"]])
     voter_count = size if committee is None else len(committee)
     return {
@@ -165,7 +165,9 @@ def bench_one(
         "contended_ms": {"p50": percentile(c_lat, 50), "p99": percentile(c_lat, 99), "n": len(c_lat)},
         "messages_per_acquire": acquire_msgs / grants if grants else float("nan"),
         "messages_per_release": release_msgs / grants if grants else float("nan"),
-        "messages_per_cycle": sum(messages.values()) / grants if grants else float("nan"),
+        "messages_per_cycle": (sum(v for k, v in messages.items() if k != "view") / grants if grants
+                               else float("nan")),  # the protocol's own; occupancy views (planning) apart:
+        "views_per_cycle": messages.get("view", 0) / grants if grants else float("nan"),
         "message_types": messages,
         "message_bound_2n_minus_2": 2 * (size - 1),
         "grants_per_s": total / wall if wall > 0 else float("nan"),

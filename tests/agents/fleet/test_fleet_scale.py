@@ -43,16 +43,17 @@ def check(summary, seconds):
 
 def test_fifty_couriers_safe_and_moving(big_grid):
     seconds = 8.0
-    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast")).run()
+    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
+                                             voters=None)).run()
     assert len(summary["voters"]) == 50
     check(summary, seconds)
 
 
 def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid):
     seconds = 30.0
-    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
-                                             voters=5)).run()
-    assert summary["voters"] == ["C1", "C11", "C21", "C31", "C41"]
+    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast")).run()
+    assert summary["voters"] == ["C1", "C19", "C28", "C37", "C46"]  # the default: `default_committee`, as real agents
+    assert summary["occupancy"]["non_members"]["nonempty"] > 0  # the 45 others plan with the committee's views
     check(summary, seconds)
 
 

@@ -1,5 +1,6 @@
 """What the 50-courier runs rely on besides the brain: the voter committee of the fleet simulation
-(`FleetConfig.voters`, ``--voters``), the occupancy view a non-voter reads, the area index of the voter queues
+(`FleetConfig.voters`, ``--voters``, the real agents' `default_committee`), the occupancy view a non-voter plans with
+(its own node's, published by the committee over the simulated network), the area index of the voter queues
 (`ConflictIndex`) and the indexed voter scheduling, checked against the original linear scan on seeded protocol
 simulations."""
 
@@ -14,11 +15,13 @@ import random
 
 import pytest
 
-from minifab.agents.brain.occupancy import occupancy_from_snapshot
+from minifab.agents.brain.occupancy import occupancy_from_snapshot, occupancy_from_view
 from minifab.agents.cli import main
 from minifab.agents.errors import InputError
-from minifab.agents.fleet.simulation import FleetConfig, FleetSim, committee, voter_occupancy
+from minifab.agents.fleet.simulation import FleetConfig, FleetSim, committee
+from minifab.agents.runtime.occupancy_feed import OccupancyFeed
 from minifab.layouts.loader import bundled_layout, load_layout
+from minifab.protocol.config import default_committee
 from minifab.protocol.conflicts import ConflictIndex, ConflictRelation
 from minifab.protocol.messages import MAX_PATH, Blocker
 from minifab.protocol.node import ReservationNode
@@ -28,14 +31,18 @@ from minifab.protocol.voter import Voter
 
 
 # --- the committee of a simulated fleet ---------------------------------------------------------------------------
-def test_committee_is_spread_over_the_roster():
+def test_committee_is_the_real_agents_draw_from_the_roster():
     ids = [f"C{i + 1}" for i in range(50)]
-    assert committee(ids, 5) == ("C1", "C11", "C21", "C31", "C41")
-    assert committee(ids, 3) == ("C1", "C17", "C34")
+    assert committee(ids, 5) == default_committee(ids) == ("C1", "C19", "C28", "C37", "C46")  # the sorted roster
+    assert committee(ids, 3) == default_committee(ids, 3)
     assert committee(ids, None) is None
     assert committee(ids, 50) is None  # K ≥ N: every courier votes
-    with pytest.raises(InputError):
-        committee(ids, 0)
+    assert committee(ids, ("C7", "C2")) == ("C7", "C2")
+    assert FleetConfig(couriers=50, sim_seconds=1.0).voters == 5  # the default, as `minifab run`'s
+    assert FleetConfig(couriers=50, sim_seconds=1.0).node.lazy_held and FleetConfig(1, 1.0).node.thrifty
+    for bad in (0, ("C51",), ()):
+        with pytest.raises(InputError):
+            committee(ids, bad)
 
 
 @pytest.fixture(scope="module")
@@ -43,13 +50,13 @@ def grid():
     return load_layout(bundled_layout("grid"))
 
 
-def test_fleet_with_a_committee_is_safe_and_non_voters_read_a_voters_view(grid):
+def test_fleet_with_a_committee_is_safe_and_every_brain_reads_its_own_node(grid):
     sim = FleetSim(grid, FleetConfig(couriers=4, sim_seconds=20.0, seed=1, voters=3))
     summary = sim.run()
     assert summary["voters"] == ["C1", "C2", "C3"]
     assert all(u.node.voters == ("C1", "C2", "C3") for u in sim.units.values())
     assert not sim.units["C4"].node.is_voter
-    assert sim._views["C4"].is_voter and sim._views["C1"] is sim.units["C1"].node
+    assert all(sim.feeds[c].node is u.node for c, u in sim.units.items())  # never another courier's memory
     assert summary["collisions"] == 0 and summary["area_violations"] == 0
     assert summary["reservation_overlaps"] == 0 and summary["checks"]["node_reservation_overlaps"] == 0
     assert summary["brain"]["handovers"] > 0
@@ -101,8 +108,39 @@ def test_voter_occupancy_matches_the_snapshot():
         snapshot = node.snapshot()
         assert snapshot["voter_grants"] and snapshot["voter_queue"]
         for me in roster:
-            assert voter_occupancy(node, me) == occupancy_from_snapshot(snapshot, me)
+            assert OccupancyFeed(node, me).refresh() == occupancy_from_snapshot(snapshot, me)
         assert node.voter_view() is node.voter_view()  # cached until the voter's tables change
+        assert node.occupancy_view() is node.voter_view()  # a committee voter plans with its own view
+
+
+def test_a_non_members_occupancy_comes_from_its_own_node_over_the_network(grid):
+    """The non-member's brain plans with its own node's `occupancy_view`, which only the committee's messages (over
+    the simulated network) fill: empty before any message, then what the committee granted and queued."""
+    sim = FleetSim(grid, FleetConfig(couriers=4, sim_seconds=20.0, seed=3, voters=3))
+    outsider = sim.units["C4"]
+    assert not outsider.node.is_voter
+    views: list = []  # the outsider's view after each message it received, and who sent it
+    receive = outsider.node.receive
+
+    def spy(data, sender, now):
+        out = receive(data, sender, now)
+        views.append((sender, outsider.node.occupancy_view()))
+        return out
+
+    outsider.node.receive = spy
+    assert outsider.brain.occupancy_source.__self__ is sim.feeds["C4"]
+    summary = sim.run()
+    assert summary["collisions"] == summary["area_violations"] == summary["reservation_overlaps"] == 0
+    changes = [(sender, view) for (sender, view), (_, before) in zip(views[1:], views, strict=False)
+               if view is not before]
+    assert changes and {sender for sender, _ in changes} <= {"C1", "C2", "C3"}  # only committee messages change it
+    feed = sim.feeds["C4"]
+    assert feed.stats["nonempty"] > 0 and feed.stats["most"] == 3  # it saw all three others at once
+    assert summary["occupancy"]["non_members"]["nonempty"] == feed.stats["nonempty"]
+    assert outsider.brain.occupancy_source() == occupancy_from_view(outsider.node.occupancy_view(), "C4")
+    # its own copy, decoded from messages, never a voter's object (which may be newer by a message in flight)
+    assert all(outsider.node.occupancy_view() is not sim.units[v].node.voter_view() for v in ("C1", "C2", "C3"))
+    assert set(feed.read().held) | set(feed.read().wanted) <= {"C1", "C2", "C3"}
 
 
 # --- ConflictIndex ----------------------------------------------------------------------------------------------
