@@ -6,11 +6,13 @@ same mission seed. Sizes the layout cannot seat (every courier holds its start a
 other) are reported as such. The real-time figure of issue 6 ("the largest number of agents this machine runs in real
 time with under 1 % control-loop overruns") comes from `minifab.agents.runtime.realtime_capacity` (skip it with
 ``--no-realtime``). ``--seeds K`` runs K seeds per size and adds their mean (``means``: throughput, bound,
-efficiency, deadlocks, ``lowest_vs_mean``); ``--blocks`` runs the brain's block reservation and ``--avoid-cycles``
-its cycle avoidance (issue 16, `minifab.agents.brain.policy`). Each row
+efficiency, deadlocks, ``lowest_vs_mean``); ``--blocks`` runs the brain's block reservation, ``--avoid-cycles``
+its cycle avoidance and ``--push`` its priority push with pass-through requests (issue 16,
+`minifab.agents.brain.policy`, `minifab.agents.brain.priority`). Each row
 carries ``deadlocks_detected`` / ``deadlocks_resolved`` (the safety net's uses), ``cycles_avoided`` (requests the
-policy did not make because they would have closed a wait-for cycle), ``wait_p50_s`` / ``wait_p99_s`` and
-``efficiency``. ``--plot OUT.png`` draws missions per minute against couriers beside the bound, with the layouts of
+policy did not make because they would have closed a wait-for cycle), ``gave_way`` (couriers that withdrew and
+stepped aside for an older request, the priority push), ``wait_p50_s`` / ``wait_p99_s`` and ``efficiency``.
+``--plot OUT.png`` draws missions per minute against couriers beside the bound, with the layouts of
 earlier ``--json`` results given to ``--plot-with`` (`minifab.agents.fleet.throughput_plot`).
 """
 
@@ -58,6 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
     parser.add_argument("--avoid-cycles", action="store_true",
                         help="make no request that closes a known wait-for cycle (BrainConfig.avoid_cycles)")
+    parser.add_argument("--push", action="store_true",
+                        help="priority push, pass-through requests (BrainConfig.push, .through; docs/fleet-sim.md)")
     parser.add_argument("--no-realtime", action="store_true", help="skip the real-time capacity figure")
     parser.add_argument("--sizes", default=",".join(map(str, SIZES)), metavar="N,N,…")
     parser.add_argument("--json", metavar="OUT.json", help="write the rows as JSON")
@@ -79,7 +83,9 @@ def bench_row(layout, count: int, seconds: float, seed: int, brain: BrainConfig 
     except InputError as error:
         return {"couriers": count, "seated": False, "reason": str(error)}
     start = time.perf_counter()
-    fleet = FleetSim(layout, sim_config, places=places, missions=RandomMissions(layout, seed)).run()
+    sim = FleetSim(layout, sim_config, places=places, missions=RandomMissions(layout, seed))
+    fleet = sim.run()
+    gave_way = sum(unit.brain.stats["give_way"] for unit in sim.units.values())
     wall = time.perf_counter() - start
     alone = 0.0
     for index, place in enumerate(places):
@@ -93,6 +99,7 @@ def bench_row(layout, count: int, seconds: float, seed: int, brain: BrainConfig 
         "efficiency": round(fleet["throughput_per_min"] / alone, 4) if alone else None,
         "missions_completed": fleet["missions_completed"], "deadlocks_detected": fleet["deadlocks_detected"],
         "deadlocks_resolved": fleet["deadlocks_resolved"], "cycles_avoided": fleet["brain"]["avoided"],
+        "gave_way": gave_way,
         "wait_p50_s": None if latency["p50"] is None else round(latency["p50"] / 1000.0, 6),
         "wait_p99_s": None if latency["p99"] is None else round(latency["p99"] / 1000.0, 6),
         "longest_wait_s": fleet["longest_wait_s"],
@@ -151,7 +158,7 @@ def mean_row(runs: list[dict]) -> dict:
     throughput relative to the mean (``lowest_vs_mean``: the issue's "no seed below 0.7× the mean")."""
     mean = {"couriers": runs[0]["couriers"], "seated": True, "seeds": [r["seed"] for r in runs]}
     for key in ("throughput_per_min", "no_contention_per_min", "deadlocks_detected", "deadlocks_resolved",
-                "cycles_avoided"):
+                "cycles_avoided", "gave_way"):
         mean[key] = round(sum(r[key] for r in runs) / len(runs), 4)
     mean["efficiency"] = round(mean["throughput_per_min"] / mean["no_contention_per_min"], 4) \
         if mean["no_contention_per_min"] else None
@@ -169,12 +176,13 @@ def _run(args: argparse.Namespace, layout) -> int:
         raise InputError(f"bench fleet: --sizes must be comma-separated integers, got {args.sizes!r}") from None
     if args.seeds < 1:
         raise InputError(f"bench fleet: --seeds must be ≥ 1, got {args.seeds}")
-    brain = BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles)
+    brain = BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles, push=args.push, through=args.push)
     earlier = _earlier_results(args.plot_with)
     rows, means = [], []
     seeds = range(args.seed, args.seed + args.seeds)
     print(f"{layout.name}: {args.sim_seconds:g} simulated s per run, seeds {seeds.start}…{seeds.stop - 1}"
-          f"{', block reservation' if args.blocks else ''}{', cycle avoidance' if args.avoid_cycles else ''}")
+          f"{', block reservation' if args.blocks else ''}{', cycle avoidance' if args.avoid_cycles else ''}"
+          f"{', priority push' if args.push else ''}")
     # One updating line (stderr): simulated seconds of the fleet runs done, their rate and the time left.
     bar = progress_bar(math.ceil(args.sim_seconds) * len(sizes) * len(seeds), "bench fleet", unit="sim s")
     say = bar.write  # the result lines go above the bar
@@ -209,7 +217,7 @@ def _run(args: argparse.Namespace, layout) -> int:
                 f"{mean['lowest_vs_mean']} × the mean)")
     bar.close()
     result: dict = {"layout": str(layout.path), "blocks": args.blocks, "avoid_cycles": args.avoid_cycles,
-                    "virtual_time": rows}
+                    "push": args.push, "virtual_time": rows}
     if means:
         result["means"] = means
     if not args.no_realtime:

@@ -214,7 +214,7 @@ class CourierBrain:
         self._deadlock_cycles: dict[str, tuple[str, ...]] = {}  # yielded request area -> cycle, until granted
         self.stats = {"missions": 0, "handovers": 0, "stops": 0, "deadlocks": 0, "yields": 0, "reroutes": 0,
                       "retreats": 0, "backoffs": 0, "impatient": 0, "parks": 0, "make_way": 0, "holds": 0,
-                      "avoided": 0, "longest_stop_s": 0.0, "longest_mission_s": 0.0}
+                      "give_way": 0, "avoided": 0, "longest_stop_s": 0.0, "longest_mission_s": 0.0}
 
     # --- queries (also used by the fleet simulation) --------------------------------------------------------
     @property
@@ -657,6 +657,8 @@ class CourierBrain:
         out = BrainOutput()
         if self.phase != Phase.TRAVEL or self.pending is None or not self.at_rest or self.plan is None:
             return out
+        if (go := self.liveness.give_way(self._here(), self.rng)) is not None:  # priority push (`priority`)
+            return out.extend(self._go(t, go))
         found = self.liveness.check_cycle(self._here())
         if found is not None:
             if found.first:

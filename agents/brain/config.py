@@ -25,6 +25,9 @@ class BrainConfig:
     blocks: bool = False  # request ahead up to the next place where the courier may wait, atomically (block policy)
     block_wait: float = 4.0  # s at most waiting unrequested for a block that somebody is in (then one area at a time)
     avoid_cycles: bool = False  # request no area that closes a known wait-for cycle: re-route or hold back (policy)
+    push: bool = False  # priority push: a blocked courier at rest gives way to an older waiting request (policy)
+    through: bool = False  # request through areas where waiting would block somebody, to one that blocks nobody
+    through_limit: int = 3  # areas at most in such a request
     hold_back: float = 3.0  # s at most holding back from boxing in the courier that is leaving the target station
 
 

@@ -26,6 +26,10 @@ methods take where the courier stands (`Here`, a read-only view the brain builds
   request (and its seniority); boxed in behind a courier that cannot move either, ask for a way out that only
   couriers able to step aside are in (they make way: priority inheritance). Plans avoid areas next to what others
   hold and wait for, else hold (`plan`).
+* Priority push (`give_way`, `BrainConfig.push`, `minifab.agents.brain.priority`): at rest, its own request
+  blocked, a courier gives way to a courier waiting for an area it holds whose (inherited) priority is older than
+  its own request: it withdraws and takes a route whose first area is free and out of that courier's way, else a
+  free neighbour out of its way, else a way out whose couriers can step aside (checked before its own cycle check).
 * Idle: drive to a parking station (``park…``, `choose_park`): the n-th by the number the id ends with ("C3": the
   third, cyclically), or the next one nobody holds or waits for. Idle, it steps aside when another courier waits
   for an area next to its own; boxed in, it asks for a way out anyway (first where the couriers in it can step
@@ -41,6 +45,7 @@ import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
+from minifab.agents.brain import priority
 from minifab.agents.brain.config import BrainConfig
 from minifab.agents.brain.occupancy import Occupancy
 from minifab.agents.brain.waitfor import WaitFor, claims
@@ -264,6 +269,40 @@ class Liveness:
                                    here.plan.target, rng)
             if retreat is not None:
                 return Go(retreat, ("retreats", "make_way"))
+        return None
+
+    def give_way(self, here: Here, rng: random.Random) -> Go | None:
+        """Priority push (`BrainConfig.push`, `minifab.agents.brain.priority`): at rest, its own request blocked,
+        and an older request waiting for an area it holds: withdraw and get out of that courier's way — a route
+        to the target whose first area is free and out of its way, else a free neighbour out of its way, else a
+        way out whose couriers can step aside themselves (they inherit the priority). None: stay."""
+        if not self.config.push or self.source is None or here.pending is None or here.plan is None:
+            return None
+        occupancy = self.fresh()
+        held, wanted = claims(occupancy, self.id, here.held, here.pending)
+        older = priority.outranked_by(self.id, held, wanted, occupancy.queue, self.conflicts)
+        if not older:
+            return None
+        theirs = set().union(*(wanted[c] for c in older))
+        in_way = {a for w in theirs for a in self.conflicts.neighbours(w)} - {here.area}
+        stuck, target = here.pending, here.plan.target
+        blocked = self.blocked(False) | in_way | {stuck}
+        blocked.discard(here.area)
+        if self.config.reroute and here.plan.kind == "mission":
+            alt = self.planner.mission_plan(here.area, here.pose, target, avoid=blocked)
+            if alt is not None and len(alt.legs) > 1 and alt.legs[1].area != stuck:
+                return Go(alt, ("give_way", "reroutes"), withdraw="give way: older request")
+        if not self.config.retreat:
+            return None
+        retreat = self.retreat(here.area, blocked, stuck, target, rng)
+        if retreat is not None:
+            return Go(retreat, ("give_way", "retreats"), withdraw="give way: older request")
+        movable = {tr.target for tr in self.planner.outgoing[here.area]
+                   if tr.target not in in_way | {stuck} and self._stuck_blockers(tr.target, here.held) == 0}
+        if movable:
+            retreat = self.retreat(here.area, set(self.planner.outgoing) - movable, stuck, target, rng)
+            if retreat is not None:
+                return Go(retreat, ("give_way", "make_way", "retreats"), withdraw="give way: push")
         return None
 
     # --- waiting at rest for the pending area -------------------------------------------------------------------

@@ -1,8 +1,9 @@
-"""What the other couriers hold and wait for (`Occupancy`), as one node (a voter) knows it, and what that rules out.
+"""What the other couriers hold and wait for (`Occupancy`), as the courier's own node knows it, and what that rules out.
 
 The brain uses it for liveness only (planning around the others, make-way, hold-back, its own wait-for checks);
-safety never depends on it. It comes from the node: `occupancy_from_snapshot` of `ReservationNode.snapshot()`, or
-`occupancy_from_view` of the cheaper `ReservationNode.voter_view()` (the same mappings, in the same order).
+safety never depends on it. It comes from the node: `occupancy_from_view` of `ReservationNode.occupancy_view()` (a
+committee voter's own grants and queue, or for a node outside the committee the views the committee publishes to
+it), or `occupancy_from_snapshot` of `ReservationNode.snapshot()` (a voter's tables, the same mappings).
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ class Occupancy:
 
     held: Mapping[str, frozenset[str]] = field(default_factory=dict)
     wanted: Mapping[str, frozenset[str]] = field(default_factory=dict)
+    #: The couriers with a waiting request, oldest request first, this node's own courier included (the voters'
+    #: seniority: the priority of the priority push, `minifab.agents.brain.priority`).
+    queue: tuple[str, ...] = ()
 
     def blocked(self, conflicts: ConflictRelation, *, wanted: bool) -> set[str]:
         """Areas conflicting with what the others hold (and, with ``wanted``, wait for)."""
@@ -50,7 +54,8 @@ def occupancy_from_snapshot(snapshot: Mapping, me: str) -> Occupancy:
         for item in snapshot.get(key, ()):
             if item["courier"] != me:
                 maps[index].setdefault(item["courier"], set()).update(item["areas"])
-    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
+    queue = tuple(item["courier"] for item in snapshot.get("voter_queue", ()))
+    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps), queue=queue)
 
 
 def occupancy_from_view(view, me: str) -> Occupancy:
@@ -61,4 +66,5 @@ def occupancy_from_view(view, me: str) -> Occupancy:
         for courier, areas in pairs:
             if courier != me:
                 maps[index].setdefault(courier, set()).update(areas)
-    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps))
+    queue = tuple(courier for courier, _ in view[1]) if len(view) > 1 else ()
+    return Occupancy(*({c: frozenset(a) for c, a in m.items()} for m in maps), queue=queue)
