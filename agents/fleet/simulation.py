@@ -44,12 +44,12 @@ from minifab.agents.fleet.trajectories import MODE_CODES, Trajectory, Trajectory
 from minifab.agents.monitor.auditor import AuditGeometry, Auditor, AuditSettings
 from minifab.agents.planning.missions import RandomMissions, StartPlace, courier_ids, start_places
 from minifab.agents.planning.planner import RoutePlanner
-from minifab.agents.runtime.committee import DEFAULT_LAZY_HELD, DEFAULT_THRIFTY
+from minifab.agents.runtime.committee import DEFAULT_LAZY_HELD, DEFAULT_THRIFTY, ProtocolChoice
 from minifab.agents.runtime.occupancy_feed import OccupancyFeed
 from minifab.layouts.conflicts import conflict_relation
 from minifab.layouts.geometry import footprint_corners, rectangles_separated
 from minifab.layouts.model import Layout
-from minifab.protocol.config import DEFAULT_COMMITTEE_SIZE, NodeConfig, default_committee
+from minifab.protocol.config import DEFAULT_COMMITTEE_SIZE, NodeConfig
 from minifab.protocol.node import ReservationNode
 from minifab.protocol.outputs import Deadlock, Send
 from minifab.protocol.simnet import EventLoop, NetConfig, SimNetwork
@@ -536,20 +536,12 @@ class FleetSim:
 
 
 def committee(ids: list[str], voters: int | tuple[str, ...] | None) -> tuple[str, ...] | None:
-    """The voter committee of a fleet, as the real agents draw it (`runtime.committee.ProtocolChoice`): ``voters``
-    K couriers by `default_committee` (spread over the sorted roster; ``None`` when K ≥ N), or these couriers (a tuple
-    of ids), or ``None``: every courier votes."""
-    if voters is None:
-        return None
+    """The voter committee of a fleet, exactly as the real agents resolve it (`runtime.committee.ProtocolChoice`):
+    ``voters`` K couriers by `default_committee` (spread over the sorted roster; ``None`` when K ≥ N), or these
+    couriers (a tuple of ids), or ``None``: every courier votes."""
     if isinstance(voters, tuple):
-        unknown = [v for v in voters if v not in ids]
-        if not voters or unknown:
-            raise InputError(f"simulate-fleet: --voters {','.join(voters)}: {', '.join(unknown) or 'empty'} not in "
-                             f"the roster")
-        return tuple(dict.fromkeys(voters))
-    if voters < 1:
-        raise InputError(f"simulate-fleet: --voters must be ≥ 1, got {voters}")
-    return default_committee(ids, voters)
+        return ProtocolChoice(voters=voters).committee(ids)
+    return ProtocolChoice(committee_size=voters).committee(ids)
 
 
 def simulate_fleet(layout: Layout, config: FleetConfig, **kwargs) -> dict[str, Any]:
