@@ -238,10 +238,12 @@ class NodeRunner:
         finally:
             self._waiting.pop(request_id, None)
 
-    def release(self, areas: Iterable[str]) -> None:
-        """Release held areas (only once physically out of them, or committed never to re-enter)."""
+    def release(self, areas: Iterable[str], before_send: Callable[[], None] | None = None) -> None:
+        """Release held areas (only once physically out of them, or committed never to re-enter). ``before_send``
+        runs once the release is on disk and before its messages leave: a caller that records the release there
+        (the agents' recording) never shows a release its store does not hold, nor misses one a voter saw."""
         areas = tuple(areas)
-        self._step(lambda now: self.node.release(areas, now))
+        self._step(lambda now: self.node.release(areas, now), before_send)
 
     def withdraw(self, request_id: Any) -> None:
         """Abandon a pending request (its waiter gets the node's ``Refused``)."""
@@ -287,8 +289,9 @@ class NodeRunner:
         return stream()
 
     # ------------------------------------------------------------------------------------------ internals
-    def _step(self, call: Callable[[float], Any]) -> list[Any]:
-        """Run one node call with the current time, apply its outputs, reschedule the tick."""
+    def _step(self, call: Callable[[float], Any], before_apply: Callable[[], None] | None = None) -> list[Any]:
+        """Run one node call with the current time (its durable changes are committed when it returns), then
+        ``before_apply`` if given (not when the call raised), then apply its outputs and reschedule."""
         if self.closed or self.failed:
             return []
         try:
@@ -299,8 +302,10 @@ class NodeRunner:
         except Exception:
             self.stats.node_errors += 1
             _log.exception("node %s raised; input dropped", self.node_id)
-            result = []
+            result, before_apply = [], None
         outputs = list(result or [])
+        if before_apply is not None:
+            before_apply()
         self._apply(outputs)
         return outputs
 

@@ -216,8 +216,17 @@ class Factory(FactoryHandle):
 
     # --- faults ---------------------------------------------------------------------------------------------
     def kill(self, courier: str) -> None:
-        """SIGKILL one courier's process: no clean shutdown; its drive brakes inside its areas, which stay held."""
-        self._fleet().kill(courier)
+        """SIGKILL one courier's process: no clean shutdown; its drive brakes inside its areas, which stay held.
+        Returns once the process is reaped; `held` then tells, for each courier of that process, what its own
+        recording ends with (it is final, and every release in it was on disk before it was sent), not what the
+        telemetry had delivered so far."""
+        fleet = self._fleet()
+        fleet.kill(courier)
+        if self.watch is not None:
+            process = fleet.process_of.get(courier, courier)
+            for member in [c for c in fleet.ids if fleet.process_of.get(c, c) == process]:
+                if fleet.recording(member).exists():
+                    self.watch.settle(member, fleet.recording(member))
 
     async def restart(self, courier: str, timeout: float = DEFAULT_TIMEOUT) -> dict[str, Any]:
         """Start a killed (or stopped) courier again with the same command line and wait until its control loop

@@ -110,6 +110,19 @@ class TelemetryWatch:
                     self.auditor.feed(rec.grant(t, courier, area))
             self.cond.notify_all()
 
+    def settle(self, courier: str, recording: Any) -> None:
+        """``courier``'s process is dead: its own recording (flushed record by record, written before each record is
+        published) is final, so its held areas become what that file says; samples still in flight agree with it."""
+        from minifab.agents.recording import read_recording
+
+        held: set[str] = set()
+        for _line, record in read_recording(recording):
+            if getattr(record, "courier", None) == courier and getattr(record, "kind", None) in ("grant", "release"):
+                (held.add if record.kind == "grant" else held.discard)(record.area)
+        with self.cond:
+            self.held[courier] = held
+            self.cond.notify_all()
+
     def wait_until(self, predicate: Callable[[], T], timeout: float, what: str) -> T:
         """``predicate()`` (called under the watch's lock) once truthy; TimeoutError naming ``what`` after
         ``timeout`` s, RuntimeError once the watch is closed."""

@@ -227,6 +227,10 @@ class Agent:
         if isinstance(record, rec.Mission) and record.event == "done":
             emit("mission", record.t, courier=self.id, to=record.to, done=self.counters["missions_done"])
 
+    def _record_all(self, records: list[rec.Record]) -> None:
+        for record in records:
+            self.record(record)
+
     # --- protocol side (loop thread) ----------------------------------------------------------------------
     def on_output(self, event: Any) -> None:
         if isinstance(event, Granted | Refused | Released):
@@ -292,17 +296,25 @@ class Agent:
             self.stop_event.set()
 
     def execute(self, out: BrainOutput) -> None:
-        for record in out.records:  # a release record is written before the release is sent
-            self.record(record)
+        """Record the brain's output and carry out its actions. A release record is written once the release is
+        on disk and before it is sent (`NodeRunner.release`'s ``before_send``): the recording never shows an area
+        released that the store still holds (a kill in between), nor another courier in it while this one's
+        recording still holds it. When the store has failed nothing is released, so nothing is recorded as released."""
         runner = self.runner
-        for action in out.actions if not runner.failed else ():  # the store failed: the courier stops, sends nothing
+        failed = bool(runner.failed)
+        releases = [r for r in out.records if isinstance(r, rec.Reservation) and r.kind == "release"]
+        for record in out.records:
+            if not (releases and isinstance(record, rec.Reservation) and record.kind == "release"):
+                self.record(record)
+        for action in out.actions if not failed else ():  # the store failed: the courier stops, sends nothing
             if isinstance(action, RequestAreas):
                 areas = sorted(action.areas)
                 rid = runner.submit(areas)
                 self._spawn(runner.wait_for(rid, areas, None))  # drops the runner's future when answered
             elif isinstance(action, ReleaseAreas):
                 self.persist()  # the courier is out of these areas: persist that before anybody may enter them
-                runner.release(sorted(action.areas))
+                records = [r for r in releases if r.area in action.areas]
+                runner.release(sorted(action.areas), before_send=lambda records=records: self._record_all(records))
             elif isinstance(action, WithdrawRequest):
                 rid = action.request_id
                 pending = self.node.pending_requests()
