@@ -46,7 +46,7 @@ class NodeConfig:
     seq_block: int = 4  # request ids reserved ahead on disk (extended with ordinary commits)
     lazy_held: bool = False
     thrifty: bool = False  # a new request goes to a quorum of the committee first; the others get it on retransmission
-    view_interval: float = 0.02  # a voter publishes a changed occupancy view at most this often (per voter)
+    view_interval: float = 0.1  # a voter publishes a changed occupancy view at most this often (per voter)
     view_refresh: float = 1.0  # and its view to every node outside the committee at least this often
     view_stale_after: float = 3.0  # a node outside the committee plans without a voter's view older than this
 

@@ -21,7 +21,7 @@ Two objects, one per side, each with its own state; the node (``node.py``) calls
     changed      ``view_version`` moved and ``now ≥ last +     the view to this voter's *own* share of them
                  view_interval``                                (non-members ``i`` with ``i mod K`` = its index)
 
-So a change reaches each non-member within ``view_interval`` (20 ms) from one voter, bursts of changes are
+So a change reaches each non-member within ``view_interval`` (100 ms) from one voter, bursts of changes are
 coalesced into one view per interval per voter, and every voter refreshes every non-member every ``view_refresh``
 (1 s): a lost view, a node that started late or a voter that went quiet is caught up within a second. Each view
 carries ``(inc, serial)``: the voter's incarnation and a counter of its views in it; and ``done``: the requests that

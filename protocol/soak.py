@@ -503,7 +503,7 @@ def uncontended_view_messages(nodes: int, voters: int, acquisitions: int = 10, s
     """Occupancy views sent per acquisition cycle (request, grant, release) of one courier alone on a lossless
     network, cycles ``spacing`` s apart (the 1 s refreshes included): about 2·(N−K) from the changes — each voter
     sends to its share of the N−K nodes outside the committee once per change, a grant and a release — plus
-    K·(N−K)·``spacing`` of refreshes (the 20 ms coalescing only matters under load)."""
+    K·(N−K)·``spacing`` of refreshes (the coalescing, ``view_interval``, only matters under load)."""
     relation = ConflictRelation(["A"])
     roster = [f"n{i}" for i in range(nodes)]
     cluster = Cluster(roster, relation, random.Random(0), NetConfig(drop=0.0, duplicate=0.0),

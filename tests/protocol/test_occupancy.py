@@ -116,7 +116,7 @@ def test_views_go_only_to_the_nodes_outside_the_committee_and_merge_there(manual
     rid = cluster.request("e", {"A"})
     cluster.deliver_all()
     assert cluster.nodes["e"].held == {"A"}
-    assert cluster.nodes["a"].occupancy_view() is empty  # the change came within 20 ms of the first views
+    assert cluster.nodes["a"].occupancy_view() is empty  # the change came within view_interval of the first views
     cluster.tick_all(CONFIG.view_interval)
     cluster.deliver_all()
     view = cluster.nodes["a"].occupancy_view()
@@ -124,8 +124,8 @@ def test_views_go_only_to_the_nodes_outside_the_committee_and_merge_there(manual
     assert cluster.nodes["b"].occupancy_view() is cluster.nodes["b"].voter_view()  # a voter plans with its own
     assert cluster.nodes["a"].counters["received_view"] >= 4 and rid.startswith("e#")
     cluster.take("e", cluster.nodes["e"].release({"A"}, cluster.now))
-    cluster.deliver_all()  # each change goes to a voter's share only (a from b, e from c): within 20 ms of the last
-    cluster.tick_all(0.05)
+    cluster.deliver_all()  # each change goes to a voter's share only (a from b, e from c): within view_interval of the last
+    cluster.tick_all(CONFIG.view_interval)
     cluster.deliver_all()
     assert cluster.nodes["a"].occupancy_view() == ((), ())
 
@@ -236,7 +236,9 @@ def test_a_node_outside_the_committee_converges_after_loss_and_a_partition_heal(
     blind = cluster.nodes[outside[1]]
     assert not expected & set(blind.occupancy_view()[0])
     cluster.network.heal()
-    cluster.run_until(2.0 + 2 * NodeConfig().view_refresh)  # a refresh gets through a 30 % loss w.h.p.
+    # two whole refresh rounds after the heal (the refreshes are 1 s apart from the start: the one at 2.0 s may still
+    # meet the partition): some refresh of a voter that knows a request gets through the 30 % loss w.h.p.
+    cluster.run_until(2.0 + 3 * NodeConfig().view_refresh)
     for node in outside:
         view = cluster.nodes[node].occupancy_view()
         assert set(view[0]) == expected and view[1] == (), (node, view)
@@ -246,9 +248,13 @@ def test_a_node_outside_the_committee_converges_after_loss_and_a_partition_heal(
 
 def test_the_view_cost_of_an_uncontended_acquisition_is_two_per_node_outside_the_committee() -> None:
     # each change (the grant, the release) goes once to every node outside the committee, from its voter, plus
-    # the 1 s refreshes of every voter to every outside node: K·(N−K)·0.1 per 0.1 s cycle
-    assert uncontended_view_messages(30, 5) == pytest.approx(2 * 25 + 5 * 25 * 0.1)
-    assert uncontended_view_messages(10, 5) == pytest.approx(2 * 5 + 5 * 5 * 0.1)
+    # the 1 s refreshes of every voter to every outside node: K·(N−K)·0.1 per 0.1 s cycle. With the cycles
+    # grant and the release more than `view_interval` apart, no two changes coalesce; closer, they do.
+    spacing = 0.3  # > 2 view_interval; 10 cycles: 3 s, three refresh rounds
+    assert spacing / 2 > NodeConfig().view_interval
+    assert uncontended_view_messages(30, 5, spacing=spacing) == pytest.approx(2 * 25 + 5 * 25 * spacing)
+    assert uncontended_view_messages(10, 5, spacing=spacing) == pytest.approx(2 * 5 + 5 * 5 * spacing)
+    assert uncontended_view_messages(30, 5, spacing=NodeConfig().view_interval) == pytest.approx(25 + 5 * 25 * 0.1)
     assert uncontended_messages(30, voters=5) == (10.0, 20.0)  # the protocol's own figure, views apart
 
 
@@ -294,7 +300,7 @@ def test_a_release_reaches_the_view_at_once_even_from_a_voter_that_never_saw_the
     heard = a.counters["received_view"]
     cluster.take("e", cluster.nodes["e"].release({"A"}, cluster.now))
     cluster.deliver_all()
-    cluster.tick_all(CONFIG.view_interval)  # within 20 ms of the refreshes: coalesced
+    cluster.tick_all(CONFIG.view_interval)  # within view_interval of the refreshes: coalesced
     cluster.deliver_all()
     assert a.counters["received_view"] == heard + 1  # b's, the voter of a's share; no refresh yet
     assert a.occupancy_view() == ((), ()) and rid.startswith("e#")
