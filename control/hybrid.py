@@ -491,6 +491,66 @@ class HybridController:
         u = (f[0] - ks * d[0], f[1] - ks * d[1], f[2] - ks * d[2])
         return self._finish(u, "v" if in_nv else "vw", sigma=sigma, zeta=zeta)
 
+    def rollout_velocity(self, x, v, dt: float, done, limit: int):
+        """Φ_V steps (eq. 11) under the zero-order hold of eq. (1), ẋ⁺ = ẋ + dt·u, x⁺ = x + dt·ẋ + dt²/2·u, from
+        (x, ẋ) until ``done(x, ẋ)`` or ``limit`` steps: the same numbers as `step` and that update in a loop, for
+        a controller already in Φ_V (mode ``"v"`` or ``"vw"``), which the sequencing never leaves. A fused loop (no
+        per-step objects): the fleet simulation spends most of its time here.
+
+        Returns ``(xs, vs, modes)``: the states after each step (tuples) and the mode of each step taken."""
+        if self.mode not in ("v", "vw") or not self.separable or self._half_faces is None:
+            raise ValueError("rollout_velocity needs a controller in Φ_V with a separable field and ±q faces")
+        half = self._half_faces
+        pair = self._pair
+        g0, g1, g2 = self.goal
+        k, eps_v = self.k, self.eps_v
+        hdt = 0.5 * dt * dt
+        x0, x1, x2 = (float(c) for c in x)
+        v0, v1, v2 = (float(c) for c in v)
+        xs: list[tuple[float, float, float]] = []
+        vs: list[tuple[float, float, float]] = []
+        modes: list[str] = []
+        mode = self.mode
+        saturations = 0
+        while len(modes) < limit and not done((x0, x1, x2), (v0, v1, v2)):
+            h0, s0 = pair(0, x0 - g0)
+            h1, s1 = pair(1, x1 - g1)
+            h2, s2 = pair(2, x2 - g2)
+            nn = h0 * h0 + h1 * h1 + h2 * h2
+            zeta = 0.0 if nn <= ZERO_FIELD else (h0 * v0 + h1 * v1 + h2 * v2) / nn
+            d0, d1, d2 = v0 - h0, v1 - h1, v2 - h2
+            in_nv = 0.5 * (d0 * d0 + d1 * d1 + d2 * d2) < eps_v
+            zc = 0.0 if zeta < 0.0 else (1.0 if zeta > 1.0 else zeta)
+            f0, f1, f2 = zc * s0 * v0, zc * s1 * v1, zc * s2 * v2
+            sigma = 1.0
+            for a, b, c in half:
+                qd = a * d0 + b * d1 + c * d2
+                if qd < 0.0:
+                    limit_s = (1.0 - (a * f0 + b * f1 + c * f2)) / (-k * qd)
+                elif qd > 0.0:
+                    limit_s = (1.0 + (a * f0 + b * f1 + c * f2)) / (k * qd)
+                else:
+                    continue
+                if limit_s < sigma:
+                    sigma = limit_s
+            if sigma < 0.0:
+                sigma = 0.0
+            ks = k * sigma
+            u0, u1, u2 = f0 - ks * d0, f1 - ks * d1, f2 - ks * d2
+            ups = max([abs(a * u0 + b * u1 + c * u2) for a, b, c in half])
+            if ups > 1.0 + 1e-12:
+                u0, u1, u2 = u0 / ups, u1 / ups, u2 / ups
+                saturations += 1
+            mode = "v" if in_nv else "vw"
+            modes.append(mode)
+            x0, x1, x2 = x0 + v0 * dt + hdt * u0, x1 + v1 * dt + hdt * u1, x2 + v2 * dt + hdt * u2
+            v0, v1, v2 = v0 + dt * u0, v1 + dt * u1, v2 + dt * u2
+            xs.append((x0, x1, x2))
+            vs.append((v0, v1, v2))
+        self.mode = mode
+        self.saturations += saturations
+        return xs, vs, modes
+
     def _push_back(self, v, betas) -> tuple[float, float, float]:
         """The mean of u_{l,i} over the faces approached at β_i ≤ 0 (Υ ≤ 1 by subadditivity)."""
         u = [0.0, 0.0, 0.0]
