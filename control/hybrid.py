@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from minifab.control.certify import Certificate
 from minifab.control.envelope import symmetric_half
 from minifab.control.errors import StartError
+from minifab.control.field import PaperField
 from minifab.control.stop import StopController, StopPlan
 
 __all__ = [
@@ -512,10 +513,25 @@ class HybridController:
         modes: list[str] = []
         mode = self.mode
         saturations = 0
+        inline = type(self.field).axis_pair is PaperField.axis_pair  # its arithmetic, written out below
+        if inline:
+            al0, al1, al2 = self.field.alpha
+            vs0, vs1, vs2 = self.field.vstar
         while len(modes) < limit and not done((x0, x1, x2), (v0, v1, v2)):
-            h0, s0 = pair(0, x0 - g0)
-            h1, s1 = pair(1, x1 - g1)
-            h2, s2 = pair(2, x2 - g2)
+            if inline:  # `PaperField.axis_pair`, operation for operation
+                e = x0 - g0
+                m = abs(e) + al0
+                h0, s0 = -vs0 * e * (m + al0) / (m * m), -vs0 * 2.0 * al0 * al0 / (m * m * m)
+                e = x1 - g1
+                m = abs(e) + al1
+                h1, s1 = -vs1 * e * (m + al1) / (m * m), -vs1 * 2.0 * al1 * al1 / (m * m * m)
+                e = x2 - g2
+                m = abs(e) + al2
+                h2, s2 = -vs2 * e * (m + al2) / (m * m), -vs2 * 2.0 * al2 * al2 / (m * m * m)
+            else:
+                h0, s0 = pair(0, x0 - g0)
+                h1, s1 = pair(1, x1 - g1)
+                h2, s2 = pair(2, x2 - g2)
             nn = h0 * h0 + h1 * h1 + h2 * h2
             zeta = 0.0 if nn <= ZERO_FIELD else (h0 * v0 + h1 * v1 + h2 * v2) / nn
             d0, d1, d2 = v0 - h0, v1 - h1, v2 - h2
@@ -537,7 +553,11 @@ class HybridController:
                 sigma = 0.0
             ks = k * sigma
             u0, u1, u2 = f0 - ks * d0, f1 - ks * d1, f2 - ks * d2
-            ups = max([abs(a * u0 + b * u1 + c * u2) for a, b, c in half])
+            ups = 0.0  # Υ(u) = max |±q·u| (≥ 0, so the same maximum as `upsilon`)
+            for a, b, c in half:
+                qu = abs(a * u0 + b * u1 + c * u2)
+                if qu > ups:
+                    ups = qu
             if ups > 1.0 + 1e-12:
                 u0, u1, u2 = u0 / ups, u1 / ups, u2 / ups
                 saturations += 1

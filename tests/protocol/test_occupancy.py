@@ -124,7 +124,7 @@ def test_views_go_only_to_the_nodes_outside_the_committee_and_merge_there(manual
     assert cluster.nodes["b"].occupancy_view() is cluster.nodes["b"].voter_view()  # a voter plans with its own
     assert cluster.nodes["a"].counters["received_view"] >= 4 and rid.startswith("e#")
     cluster.take("e", cluster.nodes["e"].release({"A"}, cluster.now))
-    cluster.deliver_all()  # each change goes to a voter's share only (a from b, e from c): within view_interval of the last
+    cluster.deliver_all()  # each change goes to a voter's share only (a from b, e from c): within view_interval
     cluster.tick_all(CONFIG.view_interval)
     cluster.deliver_all()
     assert cluster.nodes["a"].occupancy_view() == ((), ())
