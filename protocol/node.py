@@ -490,9 +490,9 @@ class ReservationNode:
         return True
 
     def _dispatch(self, message: Message, now: float) -> None:
-        """Hand a decoded message to its role's handler (Rule 3), after advancing the Lamport clock."""
+        """Hand a decoded message to its role's handler (Rule 3), after advancing the Lamport clock. A message the
+        role checks ignore leaves the clock alone (and so the next commit)."""
         ctx = self._ctx
-        ctx.clock = max(ctx.clock, message.lc) + 1
         kind = type(message)
         if kind in _TO_VOTERS and not self.is_voter:
             ctx.ignore("not_a_voter")  # a misconfigured peer: a non-voter never votes
@@ -500,9 +500,13 @@ class ReservationNode:
         if kind in _FROM_VOTERS and message.sender not in self.voters:
             ctx.ignore("not_a_voter")  # only committee votes count (safety: majorities of one committee)
             return
+        if kind is OccupancyView and self.is_voter:
+            ctx.ignore("view_at_voter")  # a voter plans with its own view
+            return
         if kind is Grant and self._resync.stale_vote(message):  # type: ignore[arg-type]
             ctx.ignore("old_boot")  # a vote of the voter's life before its last start: maybe rolled back since
             return
+        ctx.clock = max(ctx.clock, message.lc) + 1
         self._handlers[kind](message, now)
 
     def _tick(self, now: float) -> None:
@@ -523,8 +527,6 @@ class ReservationNode:
         self._board.tick(now)
 
     def _on_view(self, msg: OccupancyView, now: float) -> None:
-        """A committee voter's occupancy view: kept by a node outside the committee (a voter plans with its own)."""
-        if self.is_voter:
-            self._ctx.ignore("view_at_voter")
-            return
+        """A committee voter's occupancy view: kept by a node outside the committee (`_dispatch` ignores one at a
+        voter, which plans with its own)."""
         self._board.on_view(msg, now)

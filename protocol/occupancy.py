@@ -29,7 +29,7 @@ finished at this voter within the last refresh period (`Voter.finished`: release
 —, below a low-water mark, force-released; a finish is a change).
 
 `ViewBoard` (a node outside the committee): the newest view of each voter (by ``(inc, serial)``; an older one is
-ignored unless the kept one is stale — a voter restarted with a lost store numbers from scratch). The occupancy view
+ignored — a voter's incarnation only grows — unless the kept one is 30 s old, `REGRESSION_AFTER`). The occupancy view
 is the **merge of the fresh views** (received within ``view_stale_after``, 3 s; if none is, the most recent one),
 without the requests a view said ``done`` (hidden while a kept view shows them, and for at least 3 s): so a release
 shows at once, from the voter of the receiver's share, although the other voters' views may be a refresh period
@@ -61,10 +61,15 @@ from minifab.protocol.messages import (
 )
 from minifab.protocol.voter import ViewEntries, Voter, VoterView
 
-__all__ = ["EMPTY_VIEW", "ViewBoard", "ViewPublisher", "fit_view"]
+__all__ = ["EMPTY_VIEW", "REGRESSION_AFTER", "ViewBoard", "ViewPublisher", "fit_view"]
 
 EMPTY_VIEW: VoterView = ((), ())
 """No grant, no waiting request."""
+REGRESSION_AFTER = 10
+"""A view ordered at or below the kept one of its voter is ignored unless the kept one is this many
+``view_stale_after`` old (30 s): a voter's incarnation only grows (a restart, a recovery after lost state resume it
+above what every peer saw), so an older order is a late or repeated view; the fallback only keeps a voter whose
+numbering did restart (a store replaced outside the protocol) from being ignored for good."""
 
 _Entry = tuple[str, int, frozenset[str]]
 
@@ -196,8 +201,8 @@ class ViewBoard:
         """A voter's view arrived (the node checked that its sender is a committee voter)."""
         old = self._views.get(msg.sender)
         order = (msg.inc, msg.serial)
-        if old is not None and order <= old.order and old.at + self._config.view_stale_after > now:
-            self._ctx.ignore("old_view")  # reordered or duplicated
+        if old is not None and order <= old.order and old.at + REGRESSION_AFTER * self._config.view_stale_after > now:
+            self._ctx.ignore("old_view")  # reordered, duplicated, or late from an older incarnation
             return
         entries = (msg.grants, msg.queue)
         self._views[msg.sender] = _Received(order, now, entries)

@@ -21,7 +21,7 @@ from minifab.protocol.messages import (
     decode,
     encode,
 )
-from minifab.protocol.occupancy import fit_view
+from minifab.protocol.occupancy import REGRESSION_AFTER, fit_view
 from minifab.protocol.simnet import Cluster, NetConfig
 from minifab.protocol.soak import uncontended_messages, uncontended_view_messages
 
@@ -152,7 +152,7 @@ def test_a_view_from_outside_the_committee_or_naming_strangers_is_dropped(manual
     assert voter.counters["ignored_view_at_voter"] == 1 and voter.occupancy_view() == ((), ())
 
 
-def test_an_older_view_of_a_voter_is_ignored_until_the_kept_one_is_stale(manual) -> None:
+def test_an_older_view_of_a_voter_is_ignored_until_the_kept_one_is_long_stale(manual) -> None:
     cluster = manual(ROSTER, RELATION, CONFIG)
     cluster.deliver_all()
     node = cluster.nodes["a"]
@@ -162,10 +162,13 @@ def test_an_older_view_of_a_voter_is_ignored_until_the_kept_one_is_stale(manual)
     node.receive(view_bytes(sender="b", inc=1, serial=49), "b", cluster.now)  # reordered: older
     assert node.counters["ignored_old_view"] == 1
     assert node.occupancy_view() == ((("e", frozenset({"A"})),), ())
-    # a voter restarted with a lost store numbers from scratch: accepted once its old view is stale
-    later = cluster.now + CONFIG.view_stale_after
+    # still older 3 s on (a late view: a voter's incarnation only grows) ...
+    node.receive(view_bytes(sender="b", inc=1, serial=2), "b", cluster.now + CONFIG.view_stale_after)
+    assert node.counters["ignored_old_view"] == 2
+    # ... but a voter whose numbering did restart is heard again once its kept view is REGRESSION_AFTER × 3 s old
+    later = cluster.now + REGRESSION_AFTER * CONFIG.view_stale_after
     node.receive(view_bytes(sender="b", inc=1, serial=1), "b", later)
-    assert node.counters["ignored_old_view"] == 1
+    assert node.counters["ignored_old_view"] == 2
 
 
 def test_the_merge_shows_what_any_fresh_voter_grants_and_forgets_a_silent_voter(manual) -> None:

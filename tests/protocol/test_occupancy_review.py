@@ -16,6 +16,7 @@ from minifab.protocol.config import NodeConfig, default_committee
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.messages import MAX_INT, MAX_MESSAGE_BYTES, MAX_VIEW_ENTRIES, OccupancyView, Release, encode
 from minifab.protocol.node import ReservationNode
+from minifab.protocol.occupancy import REGRESSION_AFTER
 from minifab.protocol.outputs import Granted, Send
 from minifab.protocol.simnet import Cluster, NetConfig
 
@@ -114,7 +115,8 @@ def test_hostile_views_are_dropped_counted_and_logged_at_most_once_per_interval(
 
 
 def test_a_view_at_the_highest_serial_hides_a_voter_s_real_views_only_until_it_is_stale(manual) -> None:
-    """A (buggy or hijacked) voter identity that sends serial 2^53−1 is heard for 3 s, then the real numbering again."""
+    """A (buggy or hijacked) voter identity that sends serial 2^53−1 is planned with for 3 s (then stale), and the real
+    numbering is heard again after `REGRESSION_AFTER` × 3 s (an older order is a late view until then: F1)."""
     cluster = manual(ROSTER, RELATION, CONFIG)
     cluster.deliver_all()
     node = cluster.nodes["a"]
@@ -122,16 +124,17 @@ def test_a_view_at_the_highest_serial_hides_a_voter_s_real_views_only_until_it_i
     node.receive(view_bytes(serial=7), "b", cluster.now + 1.0)
     assert node.counters["ignored_old_view"] == 1 and node.occupancy_view()[0] == (("e", frozenset({"A"})),)
     node.receive(view_bytes(serial=8), "b", cluster.now + CONFIG.view_stale_after)
+    assert node.counters["ignored_old_view"] == 2
+    node.receive(view_bytes(serial=9), "b", cluster.now + REGRESSION_AFTER * CONFIG.view_stale_after)
     assert node.occupancy_view() == ((), ())
 
 
-@pytest.mark.xfail(strict=True, reason="review finding F1: a late older view overrides a stale newer one")
 def test_a_late_view_of_an_older_incarnation_never_overrides_a_newer_one(manual) -> None:
-    """FINDING (low): the stale exemption of the ordering rule lets any older view in, not only the views of a voter
-    that numbers from scratch: a view of incarnation 1 that arrives late (3 s after the newest view of incarnation
-    2, e.g. the receiver was cut off from the voter) shows a grant of incarnation 1 as fresh again for another 3 s.
-    A voter's incarnation only grows (a recovery resumes it above what every peer saw: 0 regressions measured below
-    with amnesia), so only a brand-new store (incarnation 1 again) needs the exemption."""
+    """Review finding F1 (low; fixed: an older order is heard again only after `REGRESSION_AFTER` × 3 s): the stale
+    exemption of the ordering rule let any older view in, not only the views of a voter that numbers from scratch:
+    a view of incarnation 1 that arrives late (3 s after the newest view of incarnation 2, e.g. the receiver was cut
+    off from the voter) showed a grant of incarnation 1 as fresh again for another 3 s. A voter's incarnation only
+    grows (a recovery resumes it above what every peer saw: 0 regressions measured below with amnesia)."""
     cluster = manual(ROSTER, RELATION, CONFIG)
     cluster.deliver_all()
     node = cluster.nodes["a"]
@@ -141,7 +144,7 @@ def test_a_late_view_of_an_older_incarnation_never_overrides_a_newer_one(manual)
         node.receive(view_bytes(sender=voter, inc=1, serial=10), voter, t + CONFIG.view_stale_after)
     late = view_bytes(inc=1, serial=400, grants=[("e#0", 1, frozenset({"A"}))])  # from b's life before
     node.receive(late, "b", t + CONFIG.view_stale_after + 0.1)
-    assert node.counters["ignored_old_view"] == 1  # today: accepted, and e#0 is planned with for another 3 s
+    assert node.counters["ignored_old_view"] == 1  # (was: accepted, and e#0 planned with for another 3 s)
     assert node.occupancy_view() == ((), ())
 
 
@@ -284,11 +287,10 @@ def test_with_voter_crashes_and_loss_the_views_stay_bounded_and_converge() -> No
     assert worst["orphan"] <= NodeConfig().view_stale_after + 2 * NodeConfig().view_refresh, worst
 
 
-@pytest.mark.xfail(strict=True, reason="review finding F3: an ignored view still moves the Lamport clock")
 def test_a_view_that_is_ignored_leaves_the_receiver_s_lamport_clock_alone(manual) -> None:
-    """FINDING (low): a view from a roster node outside the committee (``ignored_not_a_voter``) or one at a voter
-    (``ignored_view_at_voter``) is counted and ignored, but `ReservationNode._dispatch` has already moved the node's
-    Lamport clock to its ``c`` (before the committee check, like for every ``_FROM_VOTERS`` message), and the next
+    """Review finding F3 (low; fixed: `_dispatch` advances the clock after its role checks): a view from a roster
+    node outside the committee (``ignored_not_a_voter``) or one at a voter (``ignored_view_at_voter``) was counted
+    and ignored, but `ReservationNode._dispatch` had already moved the node's Lamport clock to its ``c`` (before the committee check, like for every ``_FROM_VOTERS`` message), and the next
     commit persists it. The clock budget bounds it (one burst of 2^40, then 2^20/s) and the clock decides only
     request priority, never safety. Fix: advance the clock after the role checks of `_dispatch`."""
     cluster = manual(ROSTER, RELATION, CONFIG)
@@ -298,7 +300,7 @@ def test_a_view_that_is_ignored_leaves_the_receiver_s_lamport_clock_alone(manual
         before = node._ctx.clock
         node.receive(view_bytes(sender=sender, serial=99, lc=2**39), sender, cluster.now)
         assert node.counters[counter] == 1
-        assert node._ctx.clock == before  # today: 2^39 + 1
+        assert node._ctx.clock == before  # (was 2^39 + 1)
 
 
 def test_a_restarted_voter_s_first_view_replaces_its_old_one_at_once(manual) -> None:
