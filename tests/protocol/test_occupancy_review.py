@@ -291,8 +291,8 @@ def test_a_view_that_is_ignored_leaves_the_receiver_s_lamport_clock_alone(manual
     """Review finding F3 (low; fixed: `_dispatch` advances the clock after its role checks): a view from a roster
     node outside the committee (``ignored_not_a_voter``) or one at a voter (``ignored_view_at_voter``) was counted
     and ignored, but `ReservationNode._dispatch` had already moved the node's Lamport clock to its ``c`` (before
-    the committee check, like for every ``_FROM_VOTERS`` message), and the next commit persisted it. The clock budget bounds it (one burst of 2^40, then 2^20/s) and the clock decides only
-    request priority, never safety. Fix: advance the clock after the role checks of `_dispatch`."""
+    the committee check, like for every ``_FROM_VOTERS`` message), and the next commit persisted it. The clock
+    budget bounds it (one burst of 2^40, then 2^20/s) and the clock decides only request priority, never safety."""
     cluster = manual(ROSTER, RELATION, CONFIG)
     cluster.deliver_all()
     for to, sender, counter in (("a", "e", "ignored_not_a_voter"), ("b", "c", "ignored_view_at_voter")):
