@@ -1,5 +1,5 @@
 """`minifab simulate-fleet LAYOUT --couriers N --sim-seconds S --seed K [--voters K] [--record FILE.jsonl]
-[--json SUMMARY.json]`: the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of
+[--json SUMMARY.json] [--blocks] [--avoid-cycles] [--push]`: the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of
 `minifab run`. The committee and protocol paths are the real agents' (`--voters`, `--committee-size`,
 `--no-lazy-held`, `--no-thrifty`, `agents/options.py`): by default 5 voters drawn from the roster, lazy held and
 thrifty on."""
@@ -37,6 +37,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the brain's block reservation (BrainConfig.blocks; docs/fleet-sim.md)")
     parser.add_argument("--avoid-cycles", action="store_true",
                         help="make no request that closes a known wait-for cycle (BrainConfig.avoid_cycles)")
+    parser.add_argument("--push", action="store_true",
+                        help="priority push with pass-through requests (BrainConfig.push and through; "
+                             "docs/fleet-sim.md)")
     add_committee_options(parser)
     parser.set_defaults(func=run)
 
@@ -58,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     config = FleetConfig(couriers=args.couriers, sim_seconds=args.sim_seconds, seed=args.seed, audit=args.audit,
                          voters=protocol.fleet_voters(), progress=None if bar is None else progress,
                          node=NodeConfig(lazy_held=protocol.lazy_held, thrifty=protocol.thrifty),
-                         brain=BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles))
+                         brain=BrainConfig(blocks=args.blocks, avoid_cycles=args.avoid_cycles, push=args.push,
+                                           through=args.push))
     handle = None
     sink = None
     if args.record:

@@ -148,6 +148,16 @@ def test_cli_writes_recording_and_summary(tmp_path):
     assert {"header", "state", "grant", "request", "mission"} <= kinds
 
 
+def test_cli_push_turns_the_priority_push_on_and_counts_it(tmp_path):
+    off, on = tmp_path / "off.json", tmp_path / "on.json"
+    for flags, out in (([], off), (["--push"], on)):
+        assert main(["simulate-fleet", "grid", "--couriers", "4", "--sim-seconds", "20", "--seed", "0", "--quiet",
+                     "--json", str(out), *flags]) == 0
+    brain_off, brain_on = json.loads(off.read_text())["brain"], json.loads(on.read_text())["brain"]
+    assert brain_off["give_way"] == 0 < brain_on["give_way"]  # only the push gives way to an older request
+    assert {"make_way", "impatient", "parks", "avoided"} <= set(brain_on)
+
+
 def test_grid_cannot_seat_fifty_couriers():
     """Every courier must hold its start area and a held area blocks its ≤ 4 neighbours: the 4 × 4 grid seats at
     most 8 couriers (one checkerboard colour), so the 50-courier run uses a generated large grid
