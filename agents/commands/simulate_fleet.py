@@ -1,8 +1,8 @@
 """`minifab simulate-fleet LAYOUT --couriers N --sim-seconds S --seed K [--voters K] [--record FILE.jsonl]
-[--json SUMMARY.json] [--blocks] [--avoid-cycles] [--push]`: the virtual-time fleet simulation (docs/fleet-sim.md) with the summary and recording of
-`minifab run`. The committee and protocol paths are the real agents' (`--voters`, `--committee-size`,
-`--no-lazy-held`, `--no-thrifty`, `agents/options.py`): by default 5 voters drawn from the roster, lazy held and
-thrifty on."""
+[--json SUMMARY.json] [--blocks] [--avoid-cycles] [--push]`: the virtual-time fleet simulation (docs/fleet-sim.md)
+with the summary and recording of `minifab run`. The committee and protocol paths are the real agents'
+(`--voters`, `--committee-size`, `--no-lazy-held`, `--no-thrifty`, `agents/options.py`): by default 5 voters drawn
+from the roster, lazy held and thrifty on."""
 
 from __future__ import annotations
 
