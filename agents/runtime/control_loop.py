@@ -42,6 +42,7 @@ from minifab.agents import recording as rec
 from minifab.agents.brain.actions import BrainOutput
 from minifab.agents.brain.brain import CourierBrain
 from minifab.agents.runtime.pose_store import PhysicalState
+from minifab.agents.runtime.thread_cpu import CONTROL_THREAD, name_this_thread
 from minifab.control.plant import PlantConfig
 from minifab.control.plant_sim import PlantStepper
 from minifab.control.stop import StopController
@@ -209,6 +210,7 @@ class ControlLoop(threading.Thread):
 
     # --- the loop -----------------------------------------------------------------------------------------
     def run(self) -> None:
+        name_this_thread(CONTROL_THREAD)  # its CPU apart from the asyncio thread's (`thread_cpu`, bench realtime)
         if self.realtime > 0:
             try:  # a real-time control thread: SCHED_FIFO (needs CAP_SYS_NICE; else stays SCHED_OTHER)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime))

@@ -31,6 +31,7 @@ from collections.abc import Callable
 import numpy as np
 
 from minifab.agents.runtime.control_loop import WATCHDOG_PERIODS, ControlLoop, PlanarPlant
+from minifab.agents.runtime.thread_cpu import CONTROL_THREAD, name_this_thread
 from minifab.control.plant import PlantConfig
 from minifab.control.plant_batch import BatchPlantStepper, PlantRow
 
@@ -128,6 +129,7 @@ class HostedControl(threading.Thread):
             self.realtime = 0
 
     def run(self) -> None:
+        name_this_thread(CONTROL_THREAD)  # its CPU apart from the asyncio thread's (`thread_cpu`, bench realtime)
         try:
             self._run()
         finally:

@@ -21,6 +21,7 @@ from typing import Any
 
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import start_places
+from minifab.agents.runtime import thread_cpu
 from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.agents.runtime.launcher import Fleet, FleetSpec
 from minifab.layouts.conflicts import conflict_relation
@@ -70,8 +71,11 @@ def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, see
     load_before = os.getloadavg()[0]
     with fleet:
         fleet.go(timeout=60 + 10 * count)
+        pids = [p.popen.pid for p in fleet.procs.values() if p.popen is not None]
         began = time.monotonic()
+        cpu_before = thread_cpu.sample(pids)
         fleet.wait_for(lambda: time.monotonic() - began >= seconds, seconds + 5, "the measurement window")
+        cpu_after, window = thread_cpu.sample(pids), time.monotonic() - began
         codes = fleet.stop()
     merged = fleet.workdir / "run.jsonl"
     try:
@@ -98,7 +102,21 @@ def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, see
         "clean_exits": all(code == 0 for code in codes.values()), "load_average_1min_before": round(load_before, 2),
         "reported_by": len(lives),
         "missions_per_courier_min": round(sum(fleet.missions_done(c) for c in fleet.ids) / count / seconds * 60, 2),
+        "period_budget": period_budget(thread_cpu.breakdown(cpu_before, cpu_after), window, count),
     }
+
+
+def period_budget(spent: dict[str, float], window: float, count: int, dt: float = 1e-3) -> dict[str, Any]:
+    """Where a control period goes: the agents' CPU by thread role (`thread_cpu.breakdown` over ``window`` s) in µs
+    per courier and period, their sum, the machine's budget per period (CPUs × dt) and the fleet that budget would
+    hold at this cost per courier (the CPU ceiling, before scheduling latency)."""
+    periods = window / dt
+    per = {role: round(spent[role] / periods / count * 1e6, 1) for role in thread_cpu.ROLES} if periods else {}
+    total = round(sum(per.values()), 1)
+    budget = (os.cpu_count() or 1) * dt * 1e6
+    return {"us_per_courier_period": per, "total_us": total, "machine_us_per_period": budget,
+            "cpu_ceiling_couriers": int(budget // total) if total > 0 else None,
+            "machine_busy_fraction": round(total * count / budget, 3)}
 
 
 def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: float = 15.0,
@@ -127,6 +145,13 @@ def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: flo
                      f"missions ({row['missions_per_courier_min']}/courier/min), audit "
                      f"{'clean' if row['audit'].get('clean') else 'NOT clean'}, {', '.join(row['scheduling'])}, "
                      f"load before {row['load_average_1min_before']} -> {'pass' if row['passes'] else 'FAIL'}")
+            budget = row["period_budget"]
+            if budget["us_per_courier_period"]:
+                parts = ", ".join(f"{role} {us:g}" for role, us in budget["us_per_courier_period"].items())
+                used = 100 * budget["machine_busy_fraction"]
+                progress(f"     per courier and 1 ms period: {parts} = {budget['total_us']:g} µs of CPU; the "
+                         f"machine has {budget['machine_us_per_period']:g} µs per period, {used:.0f} % used -> "
+                         f"CPU ceiling ≈ {budget['cpu_ceiling_couriers']} couriers at this cost")
         if not row["passes"]:
             break
         best = count
