@@ -296,17 +296,13 @@ class Agent:
             self.stop_event.set()
 
     def execute(self, out: BrainOutput) -> None:
-        """Record the brain's output and carry out its actions. A release record is written once the release is
-        on disk and before it is sent (`NodeRunner.release`'s ``before_send``): the recording never shows an area
-        released that the store still holds (a kill in between), nor another courier in it while this one's
-        recording still holds it. When the store has failed nothing is released, so nothing is recorded as released."""
-        runner = self.runner
-        failed = bool(runner.failed)
-        releases = [r for r in out.records if isinstance(r, rec.Reservation) and r.kind == "release"]
+        """Record the brain's output, carry out its actions. A release is recorded once on disk and before it is sent
+        (``before_send``): never shown released while the store holds it, nor held while another courier may enter."""
+        runner, releases = self.runner, [r for r in out.records if getattr(r, "kind", None) == "release"]
         for record in out.records:
-            if not (releases and isinstance(record, rec.Reservation) and record.kind == "release"):
+            if getattr(record, "kind", None) != "release":
                 self.record(record)
-        for action in out.actions if not failed else ():  # the store failed: the courier stops, sends nothing
+        for action in out.actions if not runner.failed else ():  # the store failed: it stops, sends nothing
             if isinstance(action, RequestAreas):
                 areas = sorted(action.areas)
                 rid = runner.submit(areas)
