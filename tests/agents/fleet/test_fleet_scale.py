@@ -1,9 +1,9 @@
 """50 couriers in virtual time on generated checkerboard grids (the bundled 4 × 4 grid seats at most 8: a held area
 blocks its ≤ 4 neighbours), with every courier a voter and with a committee of 5 voters (docs/fleet-sim.md, "Voter
 committee"). Density decides the waits: 50 couriers flow on a 24 × 24 grid (waits of seconds) but jam a 16 × 16 one
-(waits of minutes), so the long runs use the 24 × 24 grid. The one-hour run of issue 6 takes about a quarter of an
-hour and carries the ``slow`` marker (``pytest -m slow``; `.ci/run` runs it after the default suite); the default
-suite runs 50 couriers for 30 simulated s."""
+(waits of minutes), so the long runs use the 24 × 24 grid. The one-hour run of issue 6 takes about 26 minutes and
+carries the ``slow`` marker (``pytest -m slow``; `.ci/run` runs it after the default suite); the default suite runs
+50 couriers for 30 simulated s."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid):
     check(summary, seconds)
 
 
-@pytest.mark.slow  # about 15 min: .ci/run runs it after the default suite
+@pytest.mark.slow  # about 26 min: .ci/run runs it after the default suite
 def test_fifty_couriers_one_hour(wide_grid):
     """Issue 6: 50 couriers, one simulated hour, committee of 5 voters, 24 × 24 grid (docs/fleet-sim.md, "Limits",
     for the measured figures)."""
