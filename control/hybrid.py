@@ -498,7 +498,28 @@ class HybridController:
         a controller already in Φ_V (mode ``"v"`` or ``"vw"``), which the sequencing never leaves. A fused loop (no
         per-step objects): the fleet simulation spends most of its time here.
 
-        Returns ``(xs, vs, modes)``: the states after each step (tuples) and the mode of each step taken."""
+        Parameters
+        ----------
+        x : sequence of 3 float
+            The position (x, y, θ) at the first step.
+        v : sequence of 3 float
+            The velocity ẋ at the first step.
+        dt : float
+            The control period (s): u is held over it.
+        done : callable
+            ``done(x, ẋ)`` ends the rollout before the step from that state (e.g. `chain.settled`).
+        limit : int
+            The most steps taken.
+
+        Returns
+        -------
+        tuple of (list, list, list)
+            ``(xs, vs, modes)``: the states after each step (3-tuples) and the mode of each step taken.
+
+        Raises
+        ------
+        ValueError
+            If the controller is not in Φ_V, or its field is not separable, or its faces are not ±q pairs."""
         if self.mode not in ("v", "vw") or not self.separable or self._half_faces is None:
             raise ValueError("rollout_velocity needs a controller in Φ_V with a separable field and ±q faces")
         half = self._half_faces
