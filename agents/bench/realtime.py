@@ -69,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
         result = realtime_bench(layout, sizes=measured_sizes, seconds=args.seconds, threshold=args.threshold,
                                 realtime=args.realtime, per_process=k)
         results[mode] = result
+        bare = result["bare_loop"]
+        targets.append(Target(f"{what}: baseline, a bare 1 kHz loop under {100 * args.threshold:g} % overruns",
+                              f"{100 * (bare['overrun_fraction'] or 0):.3f} % (max lateness "
+                              f"{bare['max_lateness_ms']} ms, {bare['scheduling']})",
+                              (bare["overrun_fraction"] or 0) < args.threshold))
         print(f"largest real-time fleet, {what}: {result['max_agents']} agents (< {100 * args.threshold:g} % "
               f"overruns at 1 kHz, {result['cpus']} CPUs)")
         targets += [Target(f"{what}: {row['agents']} agents under {100 * args.threshold:g} % overruns",

@@ -14,7 +14,9 @@ that does (written to ``workdir``), so every size drives lifelong missions with 
 
 from __future__ import annotations
 
+import math
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -119,6 +121,44 @@ def period_budget(spent: dict[str, float], window: float, count: int, dt: float 
             "machine_busy_fraction": round(total * count / budget, 3)}
 
 
+def bare_loop(seconds: float = 3.0, *, realtime: int = DEFAULT_REALTIME, dt: float = 1e-3) -> dict[str, Any]:
+    """The baseline of the same run: a thread that does nothing but wait for each 1 ms deadline, scheduled as the
+    control threads are (SCHED_FIFO ``realtime`` when allowed), counted as `ControlLoop` counts (a period is an
+    overrun when the loop did not run in it). What the machine's timers and scheduler alone cost; a fleet cannot be
+    real-time where this is not."""
+    result: dict[str, Any] = {}
+
+    def run() -> None:
+        scheduling = "SCHED_OTHER"
+        if realtime > 0:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+                scheduling = f"SCHED_FIFO:{realtime}"
+            except (OSError, AttributeError):
+                pass
+        mono = time.monotonic
+        start, k, periods, overruns, worst = mono(), 0, 0, 0, 0.0
+        end = round(seconds / dt)
+        while k < end:
+            deadline = start + (k + 1) * dt
+            now = mono()
+            if deadline > now:
+                time.sleep(deadline - now)
+                now = mono()
+            elapsed = max(1, math.floor((now - start) / dt) - k)
+            overruns += elapsed - 1
+            periods += elapsed
+            worst = max(worst, now - deadline)
+            k += elapsed
+        result.update(periods=periods, overruns=overruns, overrun_fraction=overruns / periods if periods else None,
+                      max_lateness_ms=round(worst * 1e3, 3), scheduling=scheduling)
+
+    thread = threading.Thread(target=run, name="bare-1kHz-loop")
+    thread.start()
+    thread.join()
+    return result
+
+
 def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: float = 15.0,
                    threshold: float = THRESHOLD, realtime: int = DEFAULT_REALTIME, per_process: int = 1,
                    workdir: Path | None = None, progress=print) -> dict[str, Any]:
@@ -129,6 +169,13 @@ def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: flo
     workdir = Path(workdir) if workdir is not None else Path(tempfile.gettempdir()) / "minifab-bench-realtime"
     rows: list[dict[str, Any]] = []
     best = 0
+    baseline = bare_loop(realtime=realtime)
+    if progress is not None:
+        progress(f"  baseline, a bare 1 kHz loop ({baseline['scheduling']}): "
+                 f"{100 * (baseline['overrun_fraction'] or 0):.3f} % overruns, max lateness "
+                 f"{baseline['max_lateness_ms']} ms" + (" — this machine misses periods with no work at all now: the "
+                                                        "fleet figures below are not meaningful"
+                                                        if (baseline["overrun_fraction"] or 0) >= threshold else ""))
     for count in sorted(sizes):
         given = Path(layout_path) if layout_path is not None else None
         path = given if given is not None and seats(given, ROOM * count) else grid_for(count, workdir)
@@ -157,5 +204,6 @@ def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: flo
         best = count
     passing = [r for r in rows if r["agents"] == best]
     return {"max_agents": best, "threshold": threshold, "control_period_s": 1e-3, "per_process": per_process,
+            "bare_loop": baseline,
             "overrun_fraction": passing[0]["overrun_fraction"] if passing else None,
             "realtime_priority": realtime, "cpus": os.cpu_count(), "rows": rows}

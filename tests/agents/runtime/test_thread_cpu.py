@@ -52,3 +52,12 @@ def test_the_period_budget_is_cpu_per_courier_and_period():
     assert budget["machine_us_per_period"] == cpus * 1000
     assert budget["cpu_ceiling_couriers"] == int(cpus * 1000 // 87.5)
     assert budget["machine_busy_fraction"] == round(87.5 * 4 / (cpus * 1000), 3)
+
+
+def test_the_bare_loop_baseline_counts_periods_as_the_control_loop_does():
+    from minifab.agents.runtime.realtime_capacity import bare_loop
+
+    result = bare_loop(0.2, realtime=0)
+    assert result["periods"] >= 200 and 0 <= result["overruns"] <= result["periods"]
+    assert result["overrun_fraction"] == result["overruns"] / result["periods"]
+    assert result["scheduling"] == "SCHED_OTHER" and result["max_lateness_ms"] >= 0
