@@ -198,7 +198,8 @@ def realtime_bench(layout_path: Path | None = None, *, sizes=SIZES, seconds: flo
                 used = 100 * budget["machine_busy_fraction"]
                 progress(f"     per courier and 1 ms period: {parts} = {budget['total_us']:g} µs of CPU; the "
                          f"machine has {budget['machine_us_per_period']:g} µs per period, {used:.0f} % used -> "
-                         f"CPU ceiling ≈ {budget['cpu_ceiling_couriers']} couriers at this cost")
+                         f"CPU ceiling ≈ {budget['cpu_ceiling_couriers']} couriers at this cost (a tick: brain and "
+                         f"controller {row['mean_step_us']} µs, plant {row['mean_plant_us']} µs)")
         if not row["passes"]:
             break
         best = count
