@@ -131,6 +131,17 @@ class LoopStats:
                 "brain_errors": self.brain_errors, "watchdog_stops": self.watchdog_stops}
 
 
+def next_period(start: float, k: int, dt: float) -> tuple[int, float]:
+    """Sleep until period boundary k + 1 (monotonic time ``start + (k + 1)·dt``); the periods elapsed since boundary
+    k — normally 1, more means missed periods (overruns) — and the lateness after that deadline (s)."""
+    deadline = start + (k + 1) * dt
+    now = time.monotonic()
+    if deadline > now:
+        time.sleep(deadline - now)
+        now = time.monotonic()
+    return max(1, math.floor((now - start) / dt) - k), now - deadline
+
+
 class ControlLoop(threading.Thread):
     """Runs ``brain`` over ``plant`` at ``1/dt`` Hz until `stop`.
 
@@ -280,14 +291,8 @@ class ControlLoop(threading.Thread):
         k = math.floor(t_now / dt)
         self.begin(k)
         while not self._halt.is_set():
-            deadline = start + (k + 1) * dt
-            now = mono()
-            if deadline > now:
-                time.sleep(deadline - now)
-                now = mono()
-            # Periods elapsed since tick k: normally 1; more means missed periods (overruns).
-            elapsed = max(1, math.floor((now - start) / dt) - k)
-            self.account(elapsed, now - deadline)
+            elapsed, lateness = next_period(start, k, dt)
+            self.account(elapsed, lateness)
             began = mono()
             self.advance(elapsed)
             k += elapsed

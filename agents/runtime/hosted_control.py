@@ -30,7 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from minifab.agents.runtime.control_loop import WATCHDOG_PERIODS, ControlLoop, PlanarPlant
+from minifab.agents.runtime.control_loop import WATCHDOG_PERIODS, ControlLoop, PlanarPlant, next_period
 from minifab.agents.runtime.thread_cpu import CONTROL_THREAD, name_this_thread
 from minifab.control.plant import PlantConfig
 from minifab.control.plant_batch import BatchPlantStepper, PlantRow
@@ -193,13 +193,8 @@ class HostedControl(threading.Thread):
                 self._wake.clear()
                 k = math.floor((mono() - start) / dt)
                 continue
-            deadline = start + (k + 1) * dt
-            now = mono()
-            if deadline > now:
-                time.sleep(deadline - now)
-                now = mono()
-            elapsed = min(MAX_CATCHUP, max(1, math.floor((now - start) / dt) - k))
-            lateness = now - deadline
+            elapsed, lateness = next_period(start, k, dt)
+            elapsed = min(MAX_CATCHUP, elapsed)
             began, cpu = mono(), time.thread_time()
             self._drive(loops, elapsed)
             k += elapsed

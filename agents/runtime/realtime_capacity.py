@@ -14,7 +14,6 @@ that does (written to ``workdir``), so every size drives lifelong missions with 
 
 from __future__ import annotations
 
-import math
 import os
 import threading
 import time
@@ -24,6 +23,7 @@ from typing import Any
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import start_places
 from minifab.agents.runtime import thread_cpu
+from minifab.agents.runtime.control_loop import next_period
 from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.agents.runtime.launcher import Fleet, FleetSpec
 from minifab.layouts.conflicts import conflict_relation
@@ -136,19 +136,13 @@ def bare_loop(seconds: float = 3.0, *, realtime: int = DEFAULT_REALTIME, dt: flo
                 scheduling = f"SCHED_FIFO:{realtime}"
             except (OSError, AttributeError):
                 pass
-        mono = time.monotonic
-        start, k, periods, overruns, worst = mono(), 0, 0, 0, 0.0
+        start, k, periods, overruns, worst = time.monotonic(), 0, 0, 0, 0.0
         end = round(seconds / dt)
         while k < end:
-            deadline = start + (k + 1) * dt
-            now = mono()
-            if deadline > now:
-                time.sleep(deadline - now)
-                now = mono()
-            elapsed = max(1, math.floor((now - start) / dt) - k)
+            elapsed, lateness = next_period(start, k, dt)  # as `ControlLoop` waits and counts
             overruns += elapsed - 1
             periods += elapsed
-            worst = max(worst, now - deadline)
+            worst = max(worst, lateness)
             k += elapsed
         result.update(periods=periods, overruns=overruns, overrun_fraction=overruns / periods if periods else None,
                       max_lateness_ms=round(worst * 1e3, 3), scheduling=scheduling)
