@@ -428,6 +428,13 @@ class Fleet:
         files = [self.recording(c) for c in self.ids if self.recording(c).exists()]
         return write_merged(files, out)
 
+    def merged_audit(self, out: str | Path | None = None) -> dict[str, Any]:
+        """`merge` the agents' recordings (into ``out``, default ``run.jsonl`` in the run folder) and `audit` them:
+        the authoritative check of a run, after `stop`."""
+        merged = Path(out) if out is not None else self.workdir / "run.jsonl"
+        self.merge(merged)
+        return self.audit(merged)
+
     def audit(self, merged: str | Path, duration: float | None = None) -> dict[str, Any]:
         """The summary JSON of the run (the Auditor on the merged recording) plus launcher details."""
         from minifab.agents.monitor.auditor import AuditSettings

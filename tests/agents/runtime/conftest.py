@@ -49,9 +49,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., Fleet]]:
 
 def audit(fleet: Fleet) -> dict:
     """Merge the agents' own recordings and audit them (the authoritative check)."""
-    merged = fleet.workdir / "run.jsonl"
-    fleet.merge(merged)
-    summary = fleet.audit(merged)
+    summary = fleet.merged_audit()
     for key in CONTRACT:
         assert key in summary, key
     return summary

@@ -28,9 +28,7 @@ def test_six_couriers_under_the_defaults_and_the_non_member_plans_with_the_commi
                        "a mission done by every courier")
         codes = fleet.stop()
     assert all(code == 0 for code in codes.values()), codes
-    merged = fleet.workdir / "run.jsonl"
-    fleet.merge(merged)
-    summary = fleet.audit(merged)
+    summary = fleet.merged_audit()
     assert summary["collisions"] == 0 and summary["area_violations"] == 0
     assert summary["reservation_overlaps"] == 0 and summary["stuck"] == 0
     assert summary["missions_completed"] >= 6

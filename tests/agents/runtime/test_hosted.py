@@ -49,9 +49,7 @@ def test_a_fault_of_one_hosted_courier_stops_it_alone(tmp_path: Path):
     bye = {c: fleet.seen(c, "bye") for c in fleet.ids}
     assert all(len(b) == 1 for b in bye.values())
     assert bye["C1"][0]["loop"]["ticks"] > bye["C3"][0]["loop"]["ticks"] > bye["C2"][0]["loop"]["ticks"]
-    merged = fleet.workdir / "run.jsonl"
-    fleet.merge(merged)
-    summary = fleet.audit(merged)
+    summary = fleet.merged_audit()
     assert summary["collisions"] == 0 and summary["reservation_overlaps"] == 0
 
 
@@ -89,14 +87,12 @@ def test_twelve_couriers_in_three_hosts_complete_missions_and_survive_a_host_kil
                        "a restarted courier to complete a mission")
         codes = fleet.stop()
     assert all(code == 0 for code in codes.values()), codes
-    merged = fleet.workdir / "run.jsonl"
-    fleet.merge(merged)
-    summary = fleet.audit(merged)
+    summary = fleet.merged_audit()
     assert summary["collisions"] == 0 and summary["area_violations"] == 0 and summary["reservation_overlaps"] == 0
     assert summary["missions_completed"] >= 14
     from minifab.agents.recording import merge_recordings
 
-    records = list(merge_recordings([merged]))[1:]
+    records = list(merge_recordings([fleet.workdir / "run.jsonl"]))[1:]
     for c in dead:
         restart = next(r for r in records if r.type == "restart" and r.courier == c)
         regranted = {r.area for r in records if r.type == "grant" and r.courier == c and r.t == restart.t}

@@ -63,8 +63,6 @@ def test_a_tls_run_next_to_a_courier_forging_for_the_others_is_clean(tmp_path):
         stop.set()
         fleet.stop()
     assert sent[0] > 0 and all(code == 0 for code in codes.values()), codes
-    merged = fleet.workdir / "run.jsonl"
-    fleet.merge(merged)
-    summary = fleet.audit(merged)
+    summary = fleet.merged_audit()
     assert (summary["collisions"], summary["area_violations"], summary["reservation_overlaps"]) == (0, 0, 0)
     assert summary["missions_completed"] == 3
