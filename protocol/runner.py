@@ -155,8 +155,9 @@ class NodeRunner:
         return frozenset(self._alive)
 
     # ----------------------------------------------------------------------------------------- lifecycle
-    async def start(self) -> None:
-        """Open the transport, then start the node (its first outputs may already be sends)."""
+    async def start(self, before_send: Callable[[], None] | None = None) -> None:
+        """Open the transport, then start the node (its first outputs may already be sends: ``before_send`` runs
+        once the node has loaded its store, before they leave)."""
         self._loop = asyncio.get_running_loop()
         self.transport.open(
             self._loop,
@@ -170,6 +171,8 @@ class NodeRunner:
             self.failed = str(error)
             self.transport.close()
             raise  # the caller says it, once
+        if before_send is not None:
+            before_send()
         self._apply(outputs)
 
     async def stop(self) -> None:

@@ -238,7 +238,7 @@ class Factory(FactoryHandle):
         await _blocking(fleet.wait_for, lambda: bool(fleet.seen(courier, "started", life)), timeout,
                                 f"{courier} to restart")
         started = fleet.seen(courier, "started", life)[0]
-        self.watch.seed(courier, started["held"], started["t"])
+        self.watch.seed(courier, started["held"], started["t"], recording=fleet.recording(courier))
         return started
 
     async def drive_out(self, courier: str, direction: tuple[float, float] = (1.0, 0.0), distance: float = 0.5,

@@ -10,6 +10,7 @@ agents' own files, audited at the end; the live view is for waiting.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import queue
@@ -40,6 +41,7 @@ class TelemetryWatch:
 
         self.cond = threading.Condition()
         self.held: dict[str, set[str]] = {}
+        self.dead: set[str] = set()  # couriers killed and not restarted: `settle`d from their recordings
         self.last_state: dict[str, dict] = {}
         self.records = 0
         self.recent: deque[tuple[int, dict]] = deque(maxlen=KEEP)  # (sequence number, record as decoded JSON)
@@ -73,7 +75,9 @@ class TelemetryWatch:
                 self.recent.append((self.records, value))
                 kind = value.get("type")
                 courier = value.get("courier")
-                if kind == "grant":
+                if courier in self.dead:
+                    pass  # a late sample of a dead courier's life: its recording said the last word (`settle`)
+                elif kind == "grant":
                     self.held.setdefault(courier, set()).add(value["area"])
                 elif kind == "release":
                     self.held.setdefault(courier, set()).discard(value["area"])
@@ -98,12 +102,18 @@ class TelemetryWatch:
             replies = query_blocking(self.session, self.keys.reservations_all(), timeout=min(1.0, left))
             missing -= {snap.get("node") for snap in decode_json_replies(replies)}
 
-    def seed(self, courier: str, areas: Sequence[str], t: float) -> None:
+    def seed(self, courier: str, areas: Sequence[str], t: float, recording: Any = None) -> None:
         """Areas ``courier`` holds at ``t`` as its agent reported on stdout (``placed``, ``started``): their grant
-        records may have been published before this subscription reached the agent."""
+        records may have been published before this subscription reached the agent. With ``recording`` (a restart
+        after `settle`): the held areas are first what that file says by now — its new life's first records (a
+        release the kill left unrecorded, the grants it holds) may have been published while it counted as dead."""
         from minifab.agents import recording as rec
 
         with self.cond:
+            if recording is not None and courier in self.dead:
+                with contextlib.suppress(rec.RecordingError):
+                    self.held[courier] = set(rec.recorded_holdings(recording, courier))
+            self.dead.discard(courier)
             for area in areas:
                 if area not in self.held.setdefault(courier, set()):
                     self.held[courier].add(area)
@@ -112,15 +122,18 @@ class TelemetryWatch:
 
     def settle(self, courier: str, recording: Any) -> None:
         """``courier``'s process is dead: its own recording (flushed record by record, written before each record is
-        published) is final, so its held areas become what that file says; samples still in flight agree with it."""
-        from minifab.agents.recording import read_recording
+        published) is final, so its held areas become what that file says, and its samples still in flight are
+        ignored (they are older than the file's end) until `seed` reports its restart. A recording that cannot be
+        read (killed before its header was written) leaves the telemetry's view as it was."""
+        from minifab.agents.recording import RecordingError, recorded_holdings
 
-        held: set[str] = set()
-        for _line, record in read_recording(recording):
-            if getattr(record, "courier", None) == courier and getattr(record, "kind", None) in ("grant", "release"):
-                (held.add if record.kind == "grant" else held.discard)(record.area)
+        try:
+            held = set(recorded_holdings(recording, courier))
+        except RecordingError:
+            return
         with self.cond:
             self.held[courier] = held
+            self.dead.add(courier)
             self.cond.notify_all()
 
     def wait_until(self, predicate: Callable[[], T], timeout: float, what: str) -> T:

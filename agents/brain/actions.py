@@ -77,6 +77,23 @@ class BrainOutput:
             self.command = other.command
         return self
 
+    def record_segments(self) -> tuple[list[rec.Record], dict[int, list[rec.Record]]]:
+        """The records split at each release that an action carries out: those before the first such release
+        (written at once), and for each `ReleaseAreas` (by ``id``) the records from its first release record to the
+        next such segment (written, in order, once that release is on disk and before it is sent:
+        `Agent.execute`). A release record no action carries out stays where it is."""
+        head: list[rec.Record] = []
+        later: dict[int, list[rec.Record]] = {}
+        current = head
+        for record in self.records:
+            if getattr(record, "kind", None) == "release":
+                action = next((a for a in self.actions if isinstance(a, ReleaseAreas) and record.area in a.areas),
+                              None)
+                if action is not None and id(action) not in later:
+                    current = later.setdefault(id(action), [])
+            current.append(record)
+        return head, later
+
 
 class MissionSource(Protocol):
     """Where missions come from (`minifab.agents.planning.missions`): the next station for ``courier`` standing at

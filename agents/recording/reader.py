@@ -22,6 +22,7 @@ from minifab.agents.recording.records import (
     Header,
     Record,
     RecordingError,
+    Reservation,
     encode,
     parse_record,
 )
@@ -34,6 +35,8 @@ __all__ = [
     'merge_recordings',
     'read_header',
     'read_recording',
+    'recorded_holdings',
+    'releases_beyond',
     'write_merged',
 ]
 
@@ -128,6 +131,35 @@ def read_recording(path: str | Path, report: ReadReport | None = None) -> Iterat
             yield number, record
     if header is None:
         raise RecordingError(f"{path}: empty recording: the first line must be a header")
+
+
+def recorded_holdings(path: str | Path, courier: str) -> frozenset[str]:
+    """The areas ``courier``'s grant and release records in the recording at ``path`` leave held (what the file
+    says it holds at its end). Only grant and release lines are decoded (a restart reads its whole file: hours of
+    state records); bad ones are skipped. A missing file holds nothing; one without a valid header raises
+    `RecordingError`."""
+    path = Path(path)
+    if not path.exists():
+        return frozenset()
+    read_header(path)
+    held: set[str] = set()
+    with path.open("rb") as handle:
+        for line in handle:
+            if b'"grant"' not in line and b'"release"' not in line:
+                continue
+            try:
+                record = parse_record(line)
+            except (RecordingError, ValueError):
+                continue
+            if isinstance(record, Reservation) and record.courier == courier:
+                (held.add if record.kind == "grant" else held.discard)(record.area)
+    return frozenset(held)
+
+
+def releases_beyond(path: str | Path, courier: str, keep: frozenset[str], t: float) -> list[Reservation]:
+    """Release records at ``t`` for the areas the recording at ``path`` still holds for ``courier`` beyond ``keep``
+    (what its store holds or may hold): at a restart, a release whose commit a kill cut from its record."""
+    return [Reservation("release", t, courier, area) for area in sorted(recorded_holdings(path, courier) - keep)]
 
 
 def read_header(path: str | Path) -> Header:

@@ -227,10 +227,6 @@ class Agent:
         if isinstance(record, rec.Mission) and record.event == "done":
             emit("mission", record.t, courier=self.id, to=record.to, done=self.counters["missions_done"])
 
-    def _record_all(self, records: list[rec.Record]) -> None:
-        for record in records:
-            self.record(record)
-
     # --- protocol side (loop thread) ----------------------------------------------------------------------
     def on_output(self, event: Any) -> None:
         if isinstance(event, Granted | Refused | Released):
@@ -296,21 +292,21 @@ class Agent:
             self.stop_event.set()
 
     def execute(self, out: BrainOutput) -> None:
-        """Record the brain's output, carry out its actions. A release is recorded once on disk and before it is sent
-        (``before_send``): never shown released while the store holds it, nor held while another courier may enter."""
-        runner, releases = self.runner, [r for r in out.records if getattr(r, "kind", None) == "release"]
-        for record in out.records:
-            if getattr(record, "kind", None) != "release":
-                self.record(record)
-        for action in out.actions if not runner.failed else ():  # the store failed: it stops, sends nothing
+        """Record the brain's output, carry out its actions. From a release on, records wait until it is on disk
+        and go before it is sent (`BrainOutput.record_segments`): never released while the store holds it."""
+        runner, (head, later) = self.runner, out.record_segments()
+        if runner.failed:  # the store failed: the courier stops where it is, sends and releases nothing
+            head, later = [r for r in out.records if getattr(r, "kind", None) != "release"], {}
+        list(map(self.record, head))
+        for action in out.actions if not runner.failed else ():
             if isinstance(action, RequestAreas):
                 areas = sorted(action.areas)
                 rid = runner.submit(areas)
                 self._spawn(runner.wait_for(rid, areas, None))  # drops the runner's future when answered
             elif isinstance(action, ReleaseAreas):
                 self.persist()  # the courier is out of these areas: persist that before anybody may enter them
-                records = [r for r in releases if r.area in action.areas]
-                runner.release(sorted(action.areas), before_send=lambda records=records: self._record_all(records))
+                rest = later.get(id(action), [])
+                runner.release(sorted(action.areas), before_send=lambda rest=rest: list(map(self.record, rest)))
             elif isinstance(action, WithdrawRequest):
                 rid = action.request_id
                 pending = self.node.pending_requests()
@@ -439,8 +435,9 @@ class Agent:
         self.runner = NodeRunner(self.node, transport, on_output=self.on_output, after_step=self._refresh_occupancy)
         header = rec.Header(layout=str(settings.layout), footprint=tuple(layout.courier.footprint),
                             couriers=(self.id,), factory=settings.factory, epoch=self.clock.epoch, source=self.id)
-        self.writer = rec.RecordingWriter(settings.record, header)
-        await self.runner.start()
+        self.writer = rec.RecordingWriter(settings.record, header)  # before the node's first send: a release a kill
+        await self.runner.start(before_send=lambda: list(map(self.record, rec.releases_beyond(  # cut from its record
+            settings.record, self.id, self.node.held.union(*self.node.recovering.values()), self.clock.now()))))
         try:
             self.publisher = transport.session.declare_publisher(
                 FactoryKeys(settings.factory).telemetry(self.id),

@@ -1,6 +1,9 @@
 """`HybridController.rollout_velocity`: the fused Φ_V loop (eq. 11 under the zero-order hold of eq. 1) gives
 bit-for-bit the numbers of `step` and the update in a loop, and the same mode and saturation count."""
 
+import dataclasses
+import random
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -8,7 +11,9 @@ from hypothesis import strategies as st
 from minifab.control.certify import certify
 from minifab.control.chain import settled
 from minifab.control.domain import ConvexDomain
+from minifab.control.field import PaperField
 from minifab.control.hybrid import HybridController
+from minifab.control.params import ControllerParams
 
 BOX = ConvexDomain.from_polygon([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]], (-0.02, 0.02))
 CERT = certify(BOX, (0.01, -0.02, 0.0))
@@ -59,3 +64,62 @@ def test_the_fused_loop_gives_the_same_numbers_as_step(x, v, steps):
 def test_the_fused_loop_refuses_a_controller_outside_the_velocity_mode():
     with pytest.raises(ValueError, match="Φ_V"):
         HybridController(CERT, DT).rollout_velocity((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), DT, lambda a, b: False, 10)
+
+
+def run(cert, x, v):
+    """Into Φ_V by `step`, then `step` against `rollout_velocity` to the goal: (equal, steps)."""
+    ref, fused = HybridController(cert, DT), HybridController(cert, DT)
+    half = 0.5 * DT * DT
+    xs, vs, modes = [], [], []
+    while ref.mode not in ("v", "vw"):
+        if settled(x, v, cert.goal):
+            return None
+        u = ref.step(x, v).u
+        fused.step(x, v)
+        x = (x[0] + v[0] * DT + half * u[0], x[1] + v[1] * DT + half * u[1], x[2] + v[2] * DT + half * u[2])
+        v = (v[0] + DT * u[0], v[1] + DT * u[1], v[2] + DT * u[2])
+    x0, v0 = x, v
+    for _ in range(20000):
+        if settled(x, v, cert.goal):
+            break
+        out = ref.step(x, v)
+        u = out.u
+        modes.append(out.mode)
+        x = (x[0] + v[0] * DT + half * u[0], x[1] + v[1] * DT + half * u[1], x[2] + v[2] * DT + half * u[2])
+        v = (v[0] + DT * u[0], v[1] + DT * u[1], v[2] + DT * u[2])
+        xs.append(x)
+        vs.append(v)
+    got = fused.rollout_velocity(x0, v0, DT, lambda a, b: settled(a, b, cert.goal), 20000)
+    return got == (xs, vs, modes) and fused.mode == ref.mode and fused.saturations == ref.saturations, len(modes)
+
+
+def test_a_field_that_is_not_separable_is_refused():
+    """The fast field is not separable (``flow`` gives v̂ and Dv̂ ẋ): the fused loop refuses it, and the fleet's
+    trajectories step such a leg as before."""
+    cert = certify(BOX, (0.01, -0.02, 0.0), ControllerParams(field="fast"))
+    controller = HybridController(cert, DT)
+    assert not controller.separable
+    controller.mode = "v"
+    with pytest.raises(ValueError, match="separable"):
+        controller.rollout_velocity((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), DT, lambda a, b: False, 10)
+
+
+def test_non_inline_pair_path_is_bit_identical():
+    class Sub(PaperField):
+        def axis_pair(self, j, e):  # the same arithmetic, but not PaperField.axis_pair: the `pair` branch
+            return PaperField.axis_pair(self, j, e)
+
+    base = certify(BOX, (0.01, -0.02, 0.0))
+    f = base.field
+    cert = dataclasses.replace(base, velocity_field=Sub(f.goal, f.alpha, f.vstar))
+    assert HybridController(cert, DT)._pair.__func__ is Sub.axis_pair
+    rnd = random.Random(5)
+    n = 0
+    for _ in range(15):
+        x = (rnd.uniform(-.09, .09), rnd.uniform(-.09, .09), rnd.uniform(-.015, .015))
+        v = (rnd.uniform(-.3, .3), rnd.uniform(-.3, .3), rnd.uniform(-.05, .05))
+        r = run(cert, x, v)
+        if r is not None:
+            assert r[0], r
+            n += 1
+    assert n > 10

@@ -114,7 +114,7 @@ def test_hostile_views_are_dropped_counted_and_logged_at_most_once_per_interval(
     assert node.counters["ignored_not_a_voter"] == 1 and node.occupancy_view() is before
 
 
-def test_a_view_at_the_highest_serial_hides_a_voter_s_real_views_only_until_it_is_stale(manual) -> None:
+def test_a_view_at_the_highest_serial_hides_a_voter_s_real_views_only_for_regression_after(manual) -> None:
     """A (buggy or hijacked) voter identity that sends serial 2^53−1 is planned with for 3 s (then stale), and the real
     numbering is heard again after `REGRESSION_AFTER` × 3 s (an older order is a late view until then: F1)."""
     cluster = manual(ROSTER, RELATION, CONFIG)
