@@ -23,12 +23,12 @@ positions = st.tuples(st.floats(-0.09, 0.09), st.floats(-0.09, 0.09), st.floats(
 velocities = st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.05, 0.05))
 
 
-def stepped(controller, x, v, steps):
+def stepped(controller, x, v, steps, goal=CERT.goal):
     """The reference: `step` and the ZOH update of eq. (1), as the fleet's trajectories did before the fused loop."""
     half = 0.5 * DT * DT
     xs, vs, modes = [], [], []
     for _ in range(steps):
-        if settled(x, v, CERT.goal):
+        if settled(x, v, goal):
             break
         out = controller.step(x, v)
         u = out.u
@@ -69,28 +69,15 @@ def test_the_fused_loop_refuses_a_controller_outside_the_velocity_mode():
 def run(cert, x, v):
     """Into Φ_V by `step`, then `step` against `rollout_velocity` to the goal: (equal, steps)."""
     ref, fused = HybridController(cert, DT), HybridController(cert, DT)
-    half = 0.5 * DT * DT
-    xs, vs, modes = [], [], []
     while ref.mode not in ("v", "vw"):
         if settled(x, v, cert.goal):
             return None
-        u = ref.step(x, v).u
-        fused.step(x, v)
-        x = (x[0] + v[0] * DT + half * u[0], x[1] + v[1] * DT + half * u[1], x[2] + v[2] * DT + half * u[2])
-        v = (v[0] + DT * u[0], v[1] + DT * u[1], v[2] + DT * u[2])
-    x0, v0 = x, v
-    for _ in range(20000):
-        if settled(x, v, cert.goal):
-            break
-        out = ref.step(x, v)
-        u = out.u
-        modes.append(out.mode)
-        x = (x[0] + v[0] * DT + half * u[0], x[1] + v[1] * DT + half * u[1], x[2] + v[2] * DT + half * u[2])
-        v = (v[0] + DT * u[0], v[1] + DT * u[1], v[2] + DT * u[2])
-        xs.append(x)
-        vs.append(v)
-    got = fused.rollout_velocity(x0, v0, DT, lambda a, b: settled(a, b, cert.goal), 20000)
-    return got == (xs, vs, modes) and fused.mode == ref.mode and fused.saturations == ref.saturations, len(modes)
+        lead = stepped(ref, x, v, 1, cert.goal)
+        stepped(fused, x, v, 1, cert.goal)
+        x, v = lead[0][-1], lead[1][-1]
+    expected = stepped(ref, x, v, 20000, cert.goal)
+    got = fused.rollout_velocity(x, v, DT, lambda a, b: settled(a, b, cert.goal), 20000)
+    return got == expected and fused.mode == ref.mode and fused.saturations == ref.saturations, len(expected[2])
 
 
 def test_a_field_that_is_not_separable_is_refused():
