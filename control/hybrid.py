@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from minifab.control.certify import Certificate
 from minifab.control.envelope import symmetric_half
 from minifab.control.errors import StartError
-from minifab.control.field import PaperField
 from minifab.control.stop import StopController, StopPlan
 
 __all__ = [
@@ -492,6 +491,11 @@ class HybridController:
         u = (f[0] - ks * d[0], f[1] - ks * d[1], f[2] - ks * d[2])
         return self._finish(u, "v" if in_nv else "vw", sigma=sigma, zeta=zeta)
 
+    @property
+    def rolls_out(self) -> bool:
+        """Whether `rollout_velocity` can run this controller's Φ_V: a separable field and faces in ±q pairs."""
+        return self.separable and self._half_faces is not None
+
     def rollout_velocity(self, x, v, dt: float, done, limit: int):
         """Φ_V steps (eq. 11) under the zero-order hold of eq. (1), ẋ⁺ = ẋ + dt·u, x⁺ = x + dt·ẋ + dt²/2·u, from
         (x, ẋ) until ``done(x, ẋ)`` or ``limit`` steps: the same numbers as `step` and that update in a loop, for
@@ -520,7 +524,7 @@ class HybridController:
         ------
         ValueError
             If the controller is not in Φ_V, or its field is not separable, or its faces are not ±q pairs."""
-        if self.mode not in ("v", "vw") or not self.separable or self._half_faces is None:
+        if self.mode not in ("v", "vw") or not self.rolls_out:
             raise ValueError("rollout_velocity needs a controller in Φ_V with a separable field and ±q faces")
         half = self._half_faces
         pair = self._pair
@@ -534,25 +538,10 @@ class HybridController:
         modes: list[str] = []
         mode = self.mode
         saturations = 0
-        inline = type(self.field).axis_pair is PaperField.axis_pair  # its arithmetic, written out below
-        if inline:
-            al0, al1, al2 = self.field.alpha
-            vs0, vs1, vs2 = self.field.vstar
         while len(modes) < limit and not done((x0, x1, x2), (v0, v1, v2)):
-            if inline:  # `PaperField.axis_pair`, operation for operation
-                e = x0 - g0
-                m = abs(e) + al0
-                h0, s0 = -vs0 * e * (m + al0) / (m * m), -vs0 * 2.0 * al0 * al0 / (m * m * m)
-                e = x1 - g1
-                m = abs(e) + al1
-                h1, s1 = -vs1 * e * (m + al1) / (m * m), -vs1 * 2.0 * al1 * al1 / (m * m * m)
-                e = x2 - g2
-                m = abs(e) + al2
-                h2, s2 = -vs2 * e * (m + al2) / (m * m), -vs2 * 2.0 * al2 * al2 / (m * m * m)
-            else:
-                h0, s0 = pair(0, x0 - g0)
-                h1, s1 = pair(1, x1 - g1)
-                h2, s2 = pair(2, x2 - g2)
+            h0, s0 = pair(0, x0 - g0)
+            h1, s1 = pair(1, x1 - g1)
+            h2, s2 = pair(2, x2 - g2)
             nn = h0 * h0 + h1 * h1 + h2 * h2
             zeta = 0.0 if nn <= ZERO_FIELD else (h0 * v0 + h1 * v1 + h2 * v2) / nn
             d0, d1, d2 = v0 - h0, v1 - h1, v2 - h2

@@ -64,11 +64,10 @@ def compute_trajectory(certificate: Certificate, x0, v0, dt: float) -> Trajector
     xs, vs, modes = [tuple(x)], [tuple(v)], []
     limit = round(MAX_LEG_SECONDS / dt)
     index = _MODE_INDEX
-    fused = controller.separable and controller._half_faces is not None
     while not settled(x, v, goal):
         if len(modes) >= limit:
             raise ControlError(f"leg to goal {goal} did not settle within {MAX_LEG_SECONDS:g} s from {x0}, {v0}")
-        if fused and controller.mode in ("v", "vw"):  # Φ_V to the end (never left): the fused loop, same numbers
+        if controller.rolls_out and controller.mode in ("v", "vw"):  # Φ_V to the end (never left): fused, same numbers
             more_x, more_v, more_modes = controller.rollout_velocity(x, v, dt, lambda a, b: settled(a, b, goal),
                                                                      limit - len(modes))
             if more_modes:

@@ -85,15 +85,15 @@ def test_a_field_that_is_not_separable_is_refused():
     trajectories step such a leg as before."""
     cert = certify(BOX, (0.01, -0.02, 0.0), ControllerParams(field="fast"))
     controller = HybridController(cert, DT)
-    assert not controller.separable
+    assert not controller.separable and not controller.rolls_out
     controller.mode = "v"
     with pytest.raises(ValueError, match="separable"):
         controller.rollout_velocity((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), DT, lambda a, b: False, 10)
 
 
-def test_non_inline_pair_path_is_bit_identical():
+def test_a_field_s_own_axis_pair_is_the_one_the_fused_loop_calls():
     class Sub(PaperField):
-        def axis_pair(self, j, e):  # the same arithmetic, but not PaperField.axis_pair: the `pair` branch
+        def axis_pair(self, j, e):  # the same arithmetic through an override: the loop calls the field's method
             return PaperField.axis_pair(self, j, e)
 
     base = certify(BOX, (0.01, -0.02, 0.0))
