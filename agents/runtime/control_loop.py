@@ -131,6 +131,19 @@ class LoopStats:
                 "brain_errors": self.brain_errors, "watchdog_stops": self.watchdog_stops}
 
 
+def schedule_fifo(priority: int, who: str) -> str:
+    """Make the calling thread real-time, SCHED_FIFO at ``priority`` when > 0 (needs CAP_SYS_NICE; else it stays
+    SCHED_OTHER, with a warning naming ``who``); its scheduling as reported (``SCHED_FIFO:P`` or ``SCHED_OTHER``)."""
+    if priority <= 0:
+        return "SCHED_OTHER"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as error:
+        log.warning("%s: cannot use SCHED_FIFO (%s); running SCHED_OTHER", who, error)
+        return "SCHED_OTHER"
+    return f"SCHED_FIFO:{priority}"
+
+
 def next_period(start: float, k: int, dt: float) -> tuple[int, float]:
     """Sleep until period boundary k + 1 (monotonic time ``start + (k + 1)·dt``); the periods elapsed since boundary
     k — normally 1, more means missed periods (overruns) — and the lateness after that deadline (s)."""
@@ -222,13 +235,7 @@ class ControlLoop(threading.Thread):
     # --- the loop -----------------------------------------------------------------------------------------
     def run(self) -> None:
         name_this_thread(CONTROL_THREAD)  # its CPU apart from the asyncio thread's (`thread_cpu`, bench realtime)
-        if self.realtime > 0:
-            try:  # a real-time control thread: SCHED_FIFO (needs CAP_SYS_NICE; else stays SCHED_OTHER)
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime))
-                self.scheduling = f"SCHED_FIFO:{self.realtime}"
-            except (OSError, AttributeError) as error:
-                log.warning("control thread of %s: cannot use SCHED_FIFO (%s); running SCHED_OTHER", self.brain.id,
-                            error)
+        self.scheduling = schedule_fifo(self.realtime, f"control thread of {self.brain.id}")
         try:
             self._run()
         except Exception:  # never leave the courier without a loop silently

@@ -23,7 +23,7 @@ from typing import Any
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import start_places
 from minifab.agents.runtime import thread_cpu
-from minifab.agents.runtime.control_loop import next_period
+from minifab.agents.runtime.control_loop import next_period, schedule_fifo
 from minifab.agents.runtime.defaults import DEFAULT_REALTIME
 from minifab.agents.runtime.launcher import Fleet, FleetSpec
 from minifab.layouts.conflicts import conflict_relation
@@ -64,9 +64,6 @@ def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, see
             per_process: int = 1) -> dict[str, Any]:
     """Run ``count`` agents (``per_process`` to a process) for ``seconds`` of missions; their summed control-loop
     counters, the missions done and the audit of the run."""
-    from minifab.agents.monitor.auditor import AuditSettings
-    from minifab.agents.monitor.report import audit_files
-
     spec = FleetSpec(layout=layout_path, couriers=count, seed=seed, monitor=False, realtime=realtime,
                      per_process=min(per_process, count))
     fleet = Fleet(spec)
@@ -79,10 +76,8 @@ def measure(layout_path: Path, count: int, seconds: float, *, realtime: int, see
         fleet.wait_for(lambda: time.monotonic() - began >= seconds, seconds + 5, "the measurement window")
         cpu_after, window = thread_cpu.sample(pids), time.monotonic() - began
         codes = fleet.stop()
-    merged = fleet.workdir / "run.jsonl"
     try:
-        fleet.merge(merged)
-        summary, _ = audit_files([str(merged)], str(layout_path), AuditSettings())
+        summary = fleet.merged_audit()
         audit = {k: summary.get(k) for k in ("clean", "collisions", "area_violations", "reservation_overlaps")}
     except Exception as error:  # an unreadable recording is an unclean run, said so
         audit = {"clean": False, "error": str(error)}
@@ -129,13 +124,7 @@ def bare_loop(seconds: float = 3.0, *, realtime: int = DEFAULT_REALTIME, dt: flo
     result: dict[str, Any] = {}
 
     def run() -> None:
-        scheduling = "SCHED_OTHER"
-        if realtime > 0:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-                scheduling = f"SCHED_FIFO:{realtime}"
-            except (OSError, AttributeError):
-                pass
+        scheduling = schedule_fifo(realtime, "bare 1 kHz loop")
         start, k, periods, overruns, worst = time.monotonic(), 0, 0, 0, 0.0
         end = round(seconds / dt)
         while k < end:
