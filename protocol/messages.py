@@ -50,7 +50,7 @@ __all__ = [
     "request_seq",
 ]
 
-VERSION = 3
+VERSION = 4
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
 MAX_AREAS = 1024
@@ -261,7 +261,9 @@ class SyncState(Message):
     it recovers (``maybe`` held), as [rid, ts, areas]; the grants this peer (a voter) holds for the node's requests
     (``mine``) and the node's requests waiting here (``waits``); this peer's force-released incarnations
     (``forced``); the votes of the node this peer counts for its own requests (``votes``, [rid, vote number]: a
-    rolled-back voter finds here a vote it does not hold)."""
+    rolled-back voter finds here a vote it does not hold); ``kstore``: the store this peer knows the node by (0:
+    none); one other than the asker's ``store`` means another store speaks for that id (another process with the
+    node's id, or a replaced store): the asker stops (docs/protocol.md, "One process per identity")."""
 
     store: int
     vinc: int
@@ -273,6 +275,7 @@ class SyncState(Message):
     waits: tuple[tuple[str, int, frozenset[str]], ...]
     forced: tuple[tuple[str, int], ...]
     votes: tuple[tuple[str, int], ...] = ()
+    kstore: int = 0
 
     TAG: ClassVar[str] = "state"
 
@@ -329,6 +332,7 @@ _KIND: dict[str, str] = {
     "op": "id",
     "via": "rid",
     "store": "int",
+    "kstore": "int",
     "recover": "int",
     "vinc": "int",
     "vseq": "int",

@@ -104,6 +104,7 @@ _DEFERRABLE_TAGS = ("req", "queued", "inquire", "probe", "view")
 _DEFERRABLE_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in _DEFERRABLE_TAGS)
 _TO_VOTERS = frozenset({Request, Relinquish, Held, Release})  # handled by a voter only
 _FROM_VOTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, OccupancyView})  # only from a committee member
+_TO_REQUESTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, Probe})  # about this id's own requests
 _DEFAULT_CONFIG = NodeConfig()
 
 
@@ -308,7 +309,7 @@ class ReservationNode:
             self._voter.restore(state.grants, state.tombstones, state.low_water, meta.get("next_grant", 0))
             self._forcer.restore(state.forces, now)
             self._incarnations.forced.update(state.forced)
-            check = not state.amnesic and meta.get("incarnation", 0) > 0  # the start check runs (recovery.py)
+            check = not state.amnesic and meta.get("incarnation", 0) > 0  # a restart's check (recovery.py)
             for rid in self._requester.restore(state.own, next_seq, durable_seq, now, check):
                 self._prober.arm(rid, now)
             self._resync.start(state, now)  # lost state: recover it from the peers; else check the store with them
@@ -502,6 +503,9 @@ class ReservationNode:
             return
         if kind is OccupancyView and self.is_voter:
             ctx.ignore("view_at_voter")  # a voter plans with its own view
+            return
+        if kind in _TO_REQUESTERS and self._requester.holding_back is not None:
+            ctx.ignore("unchecked_store")  # a new store's check runs: the answers to this id may be another process's
             return
         if kind is Grant and self._resync.stale_vote(message):  # type: ignore[arg-type]
             ctx.ignore("old_boot")  # a vote of the voter's life before its last start: maybe rolled back since
