@@ -250,6 +250,7 @@ class Sync(Message):
     recover: int
     inc: int
     boot: int = 0
+    prev: tuple[int, ...] = ()  # the stores the node spoke from before (a recovery each): its lineage
 
     TAG: ClassVar[str] = "sync"
 
@@ -276,6 +277,8 @@ class SyncState(Message):
     forced: tuple[tuple[str, int], ...]
     votes: tuple[tuple[str, int], ...] = ()
     kstore: int = 0
+    rstore: int = 0  # the answering peer's own store (the asker takes answers only from the lineage it knows)
+    rprev: tuple[int, ...] = ()  # the answering peer's former stores
 
     TAG: ClassVar[str] = "state"
 
@@ -333,6 +336,9 @@ _KIND: dict[str, str] = {
     "via": "rid",
     "store": "int",
     "kstore": "int",
+    "rstore": "int",
+    "prev": "ints",
+    "rprev": "ints",
     "recover": "int",
     "vinc": "int",
     "vseq": "int",
@@ -366,6 +372,8 @@ def _to_json(kind: str, value: Any) -> Any:
         return [[rid, ts, sorted(areas)] for rid, ts, areas in value]
     if kind in ("pairs", "votes"):
         return [list(item) for item in value]
+    if kind == "ints":
+        return list(value)
     if kind == "rids":
         return list(value)
     return value
@@ -473,6 +481,12 @@ def _rids(value: Any, where: str) -> tuple[str, ...]:
     return rids
 
 
+def _ints(value: Any, where: str) -> tuple[int, ...]:
+    if not isinstance(value, list) or len(value) > MAX_PATH:
+        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} integers")
+    return tuple(_int(item, where) for item in value)
+
+
 def _pairs(value: Any, where: str) -> tuple[tuple[str, int], ...]:
     if not isinstance(value, list) or len(value) > MAX_PATH:
         raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [courier, incarnation] entries")
@@ -504,7 +518,7 @@ def _token(value: Any, where: str) -> str:
 _PARSE = {
     "token": _token,
     "id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path, "holdings": _holdings, "pairs": _pairs,
-    "votes": _votes, "entries": _entries, "rids": _rids,
+    "votes": _votes, "entries": _entries, "rids": _rids, "ints": _ints,
 }
 _DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
 _EXPECTED_KEYS = {cls: frozenset({"v", "t", *(wire for _, wire, _ in layout)}) for cls, layout in _LAYOUT.items()}

@@ -104,6 +104,7 @@ _DEFERRABLE_TAGS = ("req", "queued", "inquire", "probe", "view")
 _DEFERRABLE_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in _DEFERRABLE_TAGS)
 _TO_VOTERS = frozenset({Request, Relinquish, Held, Release})  # handled by a voter only
 _FROM_VOTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, OccupancyView})  # only from a committee member
+_CHECK_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in ("sync", "state"))
 _TO_REQUESTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, Probe})  # about this id's own requests
 _DEFAULT_CONFIG = NodeConfig()
 
@@ -472,6 +473,10 @@ class ReservationNode:
                     self._requester.mark_durable(args[0])
 
         out, ctx.out = ctx.out, []
+        if self._requester.holding_back is not None:  # a new store's check: only the check's own messages leave
+            kept = [o for o in out if not isinstance(o, Send) or o.data.startswith(_CHECK_PREFIXES)]
+            ctx.counters["held_back_sends"] += len(out) - len(kept)
+            out = kept
         self._held = None
         return out
 

@@ -13,10 +13,12 @@ WAL leaves a valid-looking database), so the peers help:
   issued and the records are kept as they are (pending ones maybe held, ghosts not released, ``durable_seq`` kept);
   a new store's requests are made but wait, unsent, and it ignores the answers about this id's requests.
 * **One store per id.** Each peer remembers the stores a node spoke from (``peer_store:<node>:<store>``). A check
-  from a store it has not seen for that id (a second process with its own store, or a replaced store) changes
-  nothing there and is answered with the known store (``kstore``): the asker raises `ForeignStore` and stops. A
-  recovery (``recover=1``) adds its new store; the one the peer knew before is kept by the node as a former store
-  (``former_store:<id>``), so that a peer that missed the recovery does not stop it later. Each peer answers
+  from a store that is neither one of them nor continues them (``prev``: the node's former stores) — a second
+  process with its own store, or a replaced store — changes nothing there and is answered with the known store
+  (``kstore``): the asker raises `ForeignStore` and stops; so does a new store shown a past by a peer that cannot
+  vouch for it (``kstore`` = 0). A recovery (``recover=1``) adds its new store, and the node keeps the one the peer
+  knew before as a former store (``former_store:<id>``). Answers are taken only from a store of the answering
+  peer's known lineage (``rstore``, ``rprev``). Each peer answers
   `SyncState`: what it knows of this node (its newest incarnation, its highest request seq and vote number, the
   votes of this node it counts), the peer's own held (or maybe held) requests, the grants and waiting ballots the
   peer (as a voter) holds for this node's requests, and its force-releases; from then on the peer counts only votes
@@ -183,6 +185,7 @@ class Resync:
         self._foreign: set[tuple[str, int]] = set()  # (peer, store) refused so far: logged once each
         self.former_stores: set[int] = set()  # the stores this node spoke from before a recovery (FORMER_STORE)
         self._where = "the store"
+        self._new_store = False  # this start's store is new (its first start): a check showing a past stops it
         self._reask_at = 0.0
 
     # -------------------------------------------------------------------------------------------- start
@@ -210,7 +213,8 @@ class Resync:
         self.store_id = state.store_id or 0
         self.checking = True
         self._voter.abstaining = True
-        if state.meta.get("incarnation", 0) == 0:  # a new store: are the peers speaking with another one of this id?
+        self._new_store = state.meta.get("incarnation", 0) == 0
+        if self._new_store:  # a new store: are the peers speaking with another one of this id?
             self._requester.holding_back = []  # its requests are made, and sent once the check passed
         else:
             self._requester.recovering_state = True  # request ids in use may be beyond the store's: none is issued
@@ -250,21 +254,24 @@ class Resync:
     def on_sync(self, msg: Sync, now: float) -> None:
         """A peer asks what this node knows of it (and, if it lost its state, withdraws what may count its votes)."""
         ctx, peer = self._ctx, msg.sender
+        stores = self.peer_stores.setdefault(peer, {})
+        known_inc = self._incarnations.newest.get(peer, 0)
+        before = [s for s in sorted(stores, key=stores.__getitem__) if s != msg.store]
+        known_store = before[-1] if before else 0  # the latest other store it spoke from
+        vouched = self._vouched(peer, msg.store, msg.prev)
+        if not msg.recover and stores and not vouched:
+            self._refuse_foreign(msg, known_store)
+            return
+        # A store is learned from its own Sync: the first one heard for the node (unless the node is behind what
+        # this peer knows of it: a second process's new store must not take the place of the running one's), one
+        # that continues the known lineage, or a recovery's new store.
+        if stores or msg.recover or msg.inc > known_inc or known_inc == 0:
+            self._learn(peer, msg.store)
         if self.recovering:
             ctx.ignore("sync_while_recovering")  # our own view is incomplete: it asks again
             return
-        stores = self.peer_stores.setdefault(peer, {})
-        known_store = max(stores, key=stores.__getitem__) if stores else 0  # the latest it spoke from
-        if not msg.recover and stores and msg.store not in stores:
-            self._refuse_foreign(msg, known_store)
-            return
-        if msg.store not in stores:  # its first check, or a recovery of lost state: that store speaks for it now
-            stores[msg.store] = len(stores) + 1
-            ctx.batch.set_meta(f"{PEER_STORE}{peer}:{msg.store}", stores[msg.store])
-            ctx.must_commit = True  # on disk before the answer leaves
-        elif not msg.recover:
-            known_store = msg.store  # one it spoke from (a store rolled back to an older copy: the check shows it)
-        known_inc = self._incarnations.newest.get(peer, 0)
+        if not msg.recover:
+            known_store = msg.store if vouched else 0  # 0: this peer cannot vouch for the asker's store
         new_store = bool(msg.recover) and self._handled.get(peer) != msg.store  # a lost store: its inc starts low
         if msg.inc >= known_inc or new_store:  # its newest start: from now on only votes of this boot count
             self.voter_boot[peer] = msg.boot
@@ -274,6 +281,19 @@ class Resync:
                 self._requester.voter_lost_state(peer, now)
         self._incarnations.note(peer, msg.inc)
         ctx.send(peer, self._answer(peer, msg.store, known_inc, known_store))
+
+    def _vouched(self, peer: str, store: int, prev: tuple[int, ...]) -> bool:
+        """Whether ``store`` (with its former stores ``prev``) is of ``peer``'s lineage as this node knows it."""
+        stores = self.peer_stores.get(peer, {})
+        return store in stores or any(s in stores for s in prev)
+
+    def _learn(self, peer: str, store: int) -> None:
+        """``peer`` speaks from ``store`` now (persisted, committed before anything this event sends)."""
+        stores = self.peer_stores.setdefault(peer, {})
+        if store not in stores:
+            stores[store] = max(stores.values(), default=0) + 1
+            self._ctx.batch.set_meta(f"{PEER_STORE}{peer}:{store}", stores[store])
+            self._ctx.must_commit = True
 
     def _note_former(self, store: int) -> None:
         """``store`` was this node's before a recovery: a peer that missed the recovery still knows it by it."""
@@ -293,7 +313,8 @@ class Resync:
                 "%s: node %s started with store %d, but it speaks from store %d here: another process has its id, or"
                 " its store was replaced; that process is told to stop", ctx.node_id, peer, msg.store, known_store,
             )
-        answer = SyncState(ctx.node_id, ctx.clock, msg.store, 0, 0, 0, (), (), (), (), (), (), known_store)
+        answer = SyncState(ctx.node_id, ctx.clock, msg.store, 0, 0, 0, (), (), (), (), (), (), known_store,
+                           self.store_id, self._lineage())
         ctx.send(peer, answer)
 
     def _answer(self, peer: str, store: int, known_inc: int, known_store: int) -> SyncState:
@@ -310,8 +331,12 @@ class Resync:
         return SyncState(
             ctx.node_id, ctx.clock, store, known_inc, vseq, self._requester.vote_seen.get(peer, 0),
             tuple(held[:MAX_PATH]), tuple(maybe[:MAX_PATH]), tuple(mine[:MAX_PATH]), tuple(waits[:MAX_PATH]),
-            tuple(forced[:MAX_PATH]), tuple(votes[:MAX_PATH]), known_store,
+            tuple(forced[:MAX_PATH]), tuple(votes[:MAX_PATH]), known_store, self.store_id, self._lineage(),
         )
+
+    def _lineage(self) -> tuple[int, ...]:
+        """This node's former stores (sorted, at most ``MAX_PATH``), for its `Sync` and `SyncState`."""
+        return tuple(sorted(self.former_stores))[-MAX_PATH:]
 
     def stale_vote(self, msg: Grant) -> bool:
         """Whether ``msg`` is a vote of an older boot of its voter than the one whose `Sync` this node answered
@@ -338,13 +363,18 @@ class Resync:
         ):
             ctx.ignore("bad_sync_answer")
             return
+        if self.peer_stores.get(peer) and not self._vouched(peer, msg.rstore, msg.rprev):
+            ctx.ignore("foreign_sync_answer")  # another process with the peer's id answered (an unchecked twin)
+            return
+        if msg.rstore:
+            self._learn(peer, msg.rstore)  # its first store known here, or one after its recovery (vouched)
         self._due.pop(peer, None)
         if not self.recovering and not self.checking:
             ctx.ignore("late_sync_answer")
             return
         if self.recovering and msg.kstore not in (0, self.store_id):
             self._note_former(msg.kstore)  # the store it spoke from before it lost its state
-        elif msg.kstore not in (0, self.store_id) and msg.kstore not in self.former_stores:
+        elif msg.kstore not in (0, self.store_id):
             raise ForeignStore(
                 f"{self._where}: peer {peer} knows node {ctx.node_id} by another store ({msg.kstore}; this one is"
                 f" {self.store_id}): another process runs with id {ctx.node_id!r}, or this store is not the one it"
@@ -353,6 +383,13 @@ class Resync:
             )
         if self.checking:
             behind = self._behind(msg)
+            if behind and self._new_store and msg.kstore != self.store_id:  # a past with another store: a twin
+                raise ForeignStore(
+                    f"{self._where}: peer {peer} knows {behind} of node {ctx.node_id}, which this new store never"
+                    f" had: another process runs with id {ctx.node_id!r}, or this store is not the one it ran with"
+                    " (a deleted store starts a new one). Stop the other process; if this courier's store was lost,"
+                    " start it with --lost-store (it then recovers its state from the peers)"
+                )
             if behind:
                 self._voter.forget()  # its votes are those of an older copy: recover like a wiped voter
                 self._begin(now, f"peer {peer} knows {behind}: the store was rolled back")
@@ -618,7 +655,8 @@ class Resync:
         for peer, due in list(self._due.items()):
             if due > now and not force:
                 continue
-            sync = Sync(ctx.node_id, ctx.clock, self.store_id, int(self.recovering), ctx.incarnation, ctx.boot)
+            sync = Sync(ctx.node_id, ctx.clock, self.store_id, int(self.recovering), ctx.incarnation, ctx.boot,
+                        self._lineage())
             ctx.send(peer, sync)
             self._due[peer] = now + self._rto.next_interval(self._backoff, peer)
 

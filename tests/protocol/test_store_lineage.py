@@ -146,3 +146,70 @@ def test_two_new_stores_of_one_id_never_both_pass_their_checks_in_any_delivery_o
             wire += [(o.to, to, o.data) for o in nodes[to].receive(data, sender, 0.0) if isinstance(o, Send)]
     passed = [not stopped[i] and not twin.checking_state for i, twin in enumerate(twins)]
     assert sum(passed) <= 1
+
+
+def test_a_withdrawn_held_back_request_sends_nothing_the_running_courier_s_votes_stand(running) -> None:
+    """The twin numbers its requests from x#0 again, as the running x did: nothing but its check leaves it, so its
+    withdrawal of x#0 cannot release the running x's x#0 anywhere."""
+    cluster = running
+    twin = ReservationNode("x", XYZ, RELATION, MemoryStore())
+    twin.start(cluster.now)
+    rid, _ = twin.request(["B"], cluster.now)
+    assert rid == next(iter(cluster.nodes["y"].voter_grants()))  # the same id as the running x's held request
+    assert sends(twin.withdraw(rid, cluster.now)) == [] and twin.counters["held_back_sends"] >= 1
+    assert all(rid in cluster.nodes[n].voter_grants() for n in XYZ)
+
+
+def test_a_new_store_shown_a_past_by_a_peer_that_cannot_vouch_for_it_is_stopped(running) -> None:
+    """y has no record of x's store (a store of the previous release): the twin's check reaches y first. y cannot
+    vouch for the twin's store but shows it x's past; the twin stops instead of 'recovering' x's lineage."""
+    cluster = running
+    cluster.crash("y")
+    state = cluster.stores["y"].snapshot()
+    state.meta = {k: v for k, v in state.meta.items() if not k.startswith("peer_store:x:")}
+    cluster.stores["y"].restore(state)
+    cluster.boot("y")  # its own check still runs (a checking peer answers checks too)
+    twin = ReservationNode("x", XYZ, RELATION, MemoryStore())
+    with pytest.raises(ForeignStore, match="which this new store never had"):
+        check_against(cluster, twin, peers=("y",))
+    assert twin.lost_state is False and twin.voter_grants() == {}
+    assert not any(k.startswith("peer_store:x:") for k in cluster.stores["y"].load().meta), "y learned the twin's"
+
+
+def test_a_peer_that_missed_a_recovery_vouches_for_the_new_store_by_its_lineage(manual) -> None:
+    """z is force-released and down while x recovers from a lost store, and the first answer to x's recovery is
+    lost: x still learns its former store, sends it with its next check, and z (which knows only that one) accepts
+    the new store instead of stopping x."""
+    cluster = manual(XYZ, RELATION)
+    cluster.crash("z")
+    cluster.take("y", cluster.nodes["y"].force_release("z", cluster.now))
+    cluster.settle(rounds=10)
+    cluster.crash("x")
+    cluster.stores["x"].wipe()
+    cluster.boot("x")
+    first = next(i for i, w in enumerate(cluster.wire) if (w.sender, w.to, w.message.TAG) == ("x", "y", "sync"))
+    cluster.deliver(first)
+    assert cluster.drop(lambda w: (w.sender, w.to, w.message.TAG) == ("y", "x", "state")) == 1  # lost
+    cluster.settle(rounds=40)
+    assert not cluster.nodes["x"].lost_state and cluster.nodes["x"]._resync.former_stores
+    cluster.boot("z", check=True)
+    cluster.settle(rounds=5)
+    cluster.crash("x")
+    cluster.boot("x", check=True)  # z knows x only by its former store: the lineage vouches for the new one
+    assert not cluster.nodes["x"].checking_state
+
+
+def test_a_recovered_peer_learns_the_running_store_before_a_twin_can_teach_it_another(running) -> None:
+    """y lost its state and recovered from its peers' answers, which carry their stores: a twin's check afterwards
+    is refused by y too, and the running x's next start passes."""
+    cluster = running
+    cluster.crash("y")
+    cluster.stores["y"].wipe()
+    cluster.boot("y")
+    cluster.settle(rounds=10)
+    twin = ReservationNode("x", XYZ, RELATION, MemoryStore())
+    with pytest.raises(ForeignStore, match="knows node x by another store"):
+        check_against(cluster, twin, peers=("y",))
+    cluster.crash("x")
+    cluster.boot("x", check=True)
+    assert cluster.nodes["x"].held == {"A"} and not cluster.nodes["x"].checking_state
