@@ -259,9 +259,9 @@ class Resync:
         before = [s for s in sorted(stores, key=stores.__getitem__) if s != msg.store]
         known_store = before[-1] if before else 0  # the latest other store it spoke from
         vouched = self._vouched(peer, msg.store, msg.prev)
-        if not msg.recover and stores and not vouched:
-            self._refuse_foreign(msg, known_store)
-            return
+        if not msg.recover and stores and not vouched and msg.inc <= 1:  # a new store (its first start): a twin's
+            self._refuse_foreign(msg, known_store)  # (a store with a past this peer cannot place: a rollback after
+            return  # this peer lost its records, say: is answered, and the check finds what it forgot)
         # A store is learned from its own Sync: the first one heard for the node (unless the node is behind what
         # this peer knows of it: a second process's new store must not take the place of the running one's), one
         # that continues the known lineage, or a recovery's new store.
