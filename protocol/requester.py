@@ -325,6 +325,10 @@ class Requester:
         for own in waiting:
             if own.state is RequestState.PENDING and self.own.get(own.rid) is own:
                 self.ask_voters(own, now, self._thrifty_targets(own.seq))
+                # this node's own vote for it is given now, long after the record reached the disk: committed in
+                # this event, else a lazy grant (record durable) could leave before the vote does (docs/protocol.md,
+                # safety step 1)
+                self._ctx.must_commit = True
 
     def refuse_held_back(self, now: float) -> None:
         """The new store's start check turned into a recovery: the requests made meanwhile (never sent) are

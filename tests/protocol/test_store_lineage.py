@@ -213,3 +213,24 @@ def test_a_recovered_peer_learns_the_running_store_before_a_twin_can_teach_it_an
     cluster.crash("x")
     cluster.boot("x", check=True)
     assert cluster.nodes["x"].held == {"A"} and not cluster.nodes["x"].checking_state
+
+
+def test_a_held_back_request_s_own_vote_is_on_disk_when_it_leaves(manual) -> None:
+    """Lazy held: a grant may leave once the pending record is durable. The held-back request's record was durable
+    long before the check passed, so the node's own vote, given as the request leaves, is committed with it: a
+    crash after the lazy grant cannot lose it (soak seed 7928, lazy_committee)."""
+    from minifab.protocol.config import NodeConfig
+
+    nodes = {n: ReservationNode(n, XYZ, RELATION, MemoryStore(), NodeConfig(lazy_held=True)) for n in XYZ}
+    wire = [(n, o) for n, node in nodes.items() for o in [*node.start(0.0), *node.tick(0.0)] if isinstance(o, Send)]
+    rid, out = nodes["x"].request(["A"], 0.0)
+    assert sends(out) == []
+    nodes["x"].flush(0.0)  # the pending record reaches the disk (lazy: flushed while the request is in flight)
+    while wire:
+        sender, item = wire.pop(0)
+        for target in [item.to] if item.to else [p for p in XYZ if p != sender]:
+            for o in nodes[target].receive(item.data, sender, 0.0):
+                if isinstance(o, Send):
+                    wire.append((target, o))
+    assert not nodes["x"].checking_state
+    assert rid in nodes["x"].store.load().grants, "x's own vote for its request is on disk once the request left"
