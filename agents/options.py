@@ -300,26 +300,3 @@ def fleet_tls(args: argparse.Namespace) -> Path | None:
         raise InputError(f"--tls {root}: no factory CA there (a launcher's --tls is the PKI folder of "
                          f"`minifab pki init {root}`, not an identity folder)")
     return root
-
-
-def add_lost_store_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--lost-store", action="store_true",
-                        help="this courier's store was lost (deleted or replaced, so its peers know the id by "
-                             "another store): recover its state from the peers before it votes or moves")
-
-
-def declare_lost_store(args: argparse.Namespace, db: Path) -> None:
-    """With ``--lost-store``: mark the store at ``db`` as lost (`SqliteStore.declare_lost`) before the node opens it."""
-    if not getattr(args, "lost_store", False):
-        return
-    from minifab.protocol.store import SqliteStore
-
-    try:
-        db.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise InputError(f"--db {db}: cannot create its folder: {error.strerror}") from None
-    store = SqliteStore(db)  # StoreLocked / StoreDamaged name the file
-    try:
-        store.declare_lost()
-    finally:
-        store.close()

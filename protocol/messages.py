@@ -50,7 +50,7 @@ __all__ = [
     "request_seq",
 ]
 
-VERSION = 4
+VERSION = 3
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
 MAX_AREAS = 1024
@@ -250,7 +250,6 @@ class Sync(Message):
     recover: int
     inc: int
     boot: int = 0
-    prev: tuple[int, ...] = ()  # the stores the node spoke from before (a recovery each): its lineage
 
     TAG: ClassVar[str] = "sync"
 
@@ -262,9 +261,7 @@ class SyncState(Message):
     it recovers (``maybe`` held), as [rid, ts, areas]; the grants this peer (a voter) holds for the node's requests
     (``mine``) and the node's requests waiting here (``waits``); this peer's force-released incarnations
     (``forced``); the votes of the node this peer counts for its own requests (``votes``, [rid, vote number]: a
-    rolled-back voter finds here a vote it does not hold); ``kstore``: the store this peer knows the node by (0:
-    none); one other than the asker's ``store`` means another store speaks for that id (another process with the
-    node's id, or a replaced store): the asker stops (docs/protocol.md, "One process per identity")."""
+    rolled-back voter finds here a vote it does not hold)."""
 
     store: int
     vinc: int
@@ -276,9 +273,6 @@ class SyncState(Message):
     waits: tuple[tuple[str, int, frozenset[str]], ...]
     forced: tuple[tuple[str, int], ...]
     votes: tuple[tuple[str, int], ...] = ()
-    kstore: int = 0
-    rstore: int = 0  # the answering peer's own store (the asker takes answers only from the lineage it knows)
-    rprev: tuple[int, ...] = ()  # the answering peer's former stores
 
     TAG: ClassVar[str] = "state"
 
@@ -335,10 +329,6 @@ _KIND: dict[str, str] = {
     "op": "id",
     "via": "rid",
     "store": "int",
-    "kstore": "int",
-    "rstore": "int",
-    "prev": "ints",
-    "rprev": "ints",
     "recover": "int",
     "vinc": "int",
     "vseq": "int",
@@ -372,8 +362,6 @@ def _to_json(kind: str, value: Any) -> Any:
         return [[rid, ts, sorted(areas)] for rid, ts, areas in value]
     if kind in ("pairs", "votes"):
         return [list(item) for item in value]
-    if kind == "ints":
-        return list(value)
     if kind == "rids":
         return list(value)
     return value
@@ -481,12 +469,6 @@ def _rids(value: Any, where: str) -> tuple[str, ...]:
     return rids
 
 
-def _ints(value: Any, where: str) -> tuple[int, ...]:
-    if not isinstance(value, list) or len(value) > MAX_PATH:
-        raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} integers")
-    return tuple(_int(item, where) for item in value)
-
-
 def _pairs(value: Any, where: str) -> tuple[tuple[str, int], ...]:
     if not isinstance(value, list) or len(value) > MAX_PATH:
         raise MalformedMessage(f"{where}: expected a list of at most {MAX_PATH} [courier, incarnation] entries")
@@ -518,7 +500,7 @@ def _token(value: Any, where: str) -> str:
 _PARSE = {
     "token": _token,
     "id": _id, "int": _int, "rid": _rid, "areas": _areas, "path": _path, "holdings": _holdings, "pairs": _pairs,
-    "votes": _votes, "entries": _entries, "rids": _rids, "ints": _ints,
+    "votes": _votes, "entries": _entries, "rids": _rids,
 }
 _DECODER = json.JSONDecoder(object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
 _EXPECTED_KEYS = {cls: frozenset({"v", "t", *(wire for _, wire, _ in layout)}) for cls, layout in _LAYOUT.items()}

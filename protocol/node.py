@@ -104,8 +104,6 @@ _DEFERRABLE_TAGS = ("req", "queued", "inquire", "probe", "view")
 _DEFERRABLE_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in _DEFERRABLE_TAGS)
 _TO_VOTERS = frozenset({Request, Relinquish, Held, Release})  # handled by a voter only
 _FROM_VOTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, OccupancyView})  # only from a committee member
-_CHECK_PREFIXES = tuple(f'{{"v":{VERSION},"t":"{tag}"'.encode() for tag in ("sync", "state"))
-_TO_REQUESTERS = frozenset({Grant, Queued, Inquire, ReleaseAck, Probe})  # about this id's own requests
 _DEFAULT_CONFIG = NodeConfig()
 
 
@@ -310,7 +308,7 @@ class ReservationNode:
             self._voter.restore(state.grants, state.tombstones, state.low_water, meta.get("next_grant", 0))
             self._forcer.restore(state.forces, now)
             self._incarnations.forced.update(state.forced)
-            check = not state.amnesic and meta.get("incarnation", 0) > 0  # a restart's check (recovery.py)
+            check = not state.amnesic and meta.get("incarnation", 0) > 0  # the start check runs (recovery.py)
             for rid in self._requester.restore(state.own, next_seq, durable_seq, now, check):
                 self._prober.arm(rid, now)
             self._resync.start(state, now)  # lost state: recover it from the peers; else check the store with them
@@ -473,10 +471,6 @@ class ReservationNode:
                     self._requester.mark_durable(args[0])
 
         out, ctx.out = ctx.out, []
-        if self._requester.holding_back is not None:  # a new store's check: only the check's own messages leave
-            kept = [o for o in out if not isinstance(o, Send) or o.data.startswith(_CHECK_PREFIXES)]
-            ctx.counters["held_back_sends"] += len(out) - len(kept)
-            out = kept
         self._held = None
         return out
 
@@ -508,9 +502,6 @@ class ReservationNode:
             return
         if kind is OccupancyView and self.is_voter:
             ctx.ignore("view_at_voter")  # a voter plans with its own view
-            return
-        if kind in _TO_REQUESTERS and self._requester.holding_back is not None:
-            ctx.ignore("unchecked_store")  # a new store's check runs: the answers to this id may be another process's
             return
         if kind is Grant and self._resync.stale_vote(message):  # type: ignore[arg-type]
             ctx.ignore("old_boot")  # a vote of the voter's life before its last start: maybe rolled back since

@@ -8,17 +8,9 @@ a deleted WAL, an emptied file, a restored older snapshot — must not vote from
 may still be counted by a requester, for a held or a pending request. The file alone cannot always tell (a deleted
 WAL leaves a valid-looking database), so the peers help:
 
-* Every start of a store that did not lose its state runs the **start check**: `Sync(store, recover=0, inc, boot)`
-  to every peer until it answered; meanwhile (`checking`) the voter abstains and, at a restart, no request id is
-  issued and the records are kept as they are (pending ones maybe held, ghosts not released, ``durable_seq`` kept);
-  a new store's requests are made but wait, unsent, and it ignores the answers about this id's requests.
-* **One store per id.** Each peer remembers the stores a node spoke from (``peer_store:<node>:<store>``). A check
-  from a store that is neither one of them nor continues them (``prev``: the node's former stores) — a second
-  process with its own store, or a replaced store — changes nothing there and is answered with the known store
-  (``kstore``): the asker raises `ForeignStore` and stops; so does a new store shown a past by a peer that cannot
-  vouch for it (``kstore`` = 0). A recovery (``recover=1``) adds its new store, and the node keeps the one the peer
-  knew before as a former store (``former_store:<id>``). Answers are taken only from a store of the answering
-  peer's known lineage (``rstore``, ``rprev``). Each peer answers
+* Every restart of a store that is not new runs the **start check**: `Sync(store, recover=0, inc, boot)` to every
+  peer until it answered; meanwhile (`checking`) the voter abstains, no request id is issued and the records are
+  kept as they are (pending ones maybe held, ghosts not released, ``durable_seq`` kept). Each peer answers
   `SyncState`: what it knows of this node (its newest incarnation, its highest request seq and vote number, the
   votes of this node it counts), the peer's own held (or maybe held) requests, the grants and waiting ballots the
   peer (as a voter) holds for this node's requests, and its force-releases; from then on the peer counts only votes
@@ -66,17 +58,12 @@ from minifab.protocol.context import Incarnations, Membership, NodeContext
 from minifab.protocol.messages import MAX_INT, MAX_PATH, Grant, Sync, SyncState, request_owner, request_seq
 from minifab.protocol.outputs import Granted, Released
 from minifab.protocol.requester import OwnRequest, Requester, RequestState, RetransmitTimeout
-from minifab.protocol.store import ForeignStore, StoreDamaged, StoreState
+from minifab.protocol.store import StoreDamaged, StoreState
 from minifab.protocol.voter import Voter
 
 __all__ = ["Resync", "check_state"]
 
 _log = logging.getLogger("minifab.protocol.node")
-
-PEER_STORE = "peer_store:"
-"""Meta key prefix: ``peer_store:<peer>:<id>`` = n: the n-th store that peer spoke from (learned from its Syncs)."""
-FORMER_STORE = "former_store:"
-"""Meta key prefix: ``former_store:<id>`` = 1: this node spoke from store ``id`` before a recovery of lost state."""
 
 _GRANT_KEYS = frozenset({"requester", "inc", "seq", "ts", "areas", "grant"})  # and "silent", if set
 _OWN_KEYS = frozenset({"seq", "ts", "areas", "state", "keep"})
@@ -181,26 +168,13 @@ class Resync:
         self._due: dict[str, float] = {}
         self._backoff: dict[str, float] = {}
         self._handled: dict[str, int] = {}  # peer -> its recovering store id whose Sync this node handled
-        self.peer_stores: dict[str, dict[int, int]] = {}  # peer -> the stores it spoke from -> order (PEER_STORE)
-        self._foreign: set[tuple[str, int]] = set()  # (peer, store) refused so far: logged once each
-        self.former_stores: set[int] = set()  # the stores this node spoke from before a recovery (FORMER_STORE)
-        self._where = "the store"
-        self._new_store = False  # this start's store is new (its first start): a check showing a past stops it
         self._reask_at = 0.0
 
     # -------------------------------------------------------------------------------------------- start
     def start(self, state: StoreState, now: float) -> None:
         """At start: recover if the store lost its state, else check it against the peers (`Sync(recover=0)`,
         repeated until every peer answered; the voter abstains meanwhile)."""
-        self._where = state.where
         self._restored = set(state.own)  # finished since, they are gone from the requester, not unknown
-        self.peer_stores = {}
-        for key, order in state.meta.items():
-            if key.startswith(PEER_STORE) and key.count(":") >= 2:
-                peer, store = key[len(PEER_STORE):].rsplit(":", 1)
-                if store.isdigit():
-                    self.peer_stores.setdefault(peer, {})[int(store)] = order
-        self.former_stores = {int(key[len(FORMER_STORE):]) for key in state.meta if key.startswith(FORMER_STORE)}
         meta = state.meta  # every own request below durable_seq without a record is finished, rolled back or not
         self._durable_seq = 0 if state.amnesic else meta.get("durable_seq", meta.get("next_seq", 0))
         self._restored_held = {rid for rid, rec in state.own.items() if rec["state"] == RequestState.HELD.value}
@@ -211,13 +185,13 @@ class Resync:
             self._begin(now, "its store lost its state" if state.store_id is None else "a recovery was under way")
             return
         self.store_id = state.store_id or 0
+        if state.meta.get("incarnation", 0) == 0:
+            self._voter.echo(now)
+            self._requester.release_ghosts(now)
+            return  # a new store: nothing to check against
         self.checking = True
         self._voter.abstaining = True
-        self._new_store = state.meta.get("incarnation", 0) == 0
-        if self._new_store:  # a new store: are the peers speaking with another one of this id?
-            self._requester.holding_back = []  # its requests are made, and sent once the check passed
-        else:
-            self._requester.recovering_state = True  # request ids in use may be beyond the store's: none is issued
+        self._requester.recovering_state = True  # request ids in use may be beyond the store's: none is issued
         self._answers.clear()
         self._reask_at = now + self._config.max_backoff
         for peer in self._m.peers:  # asked with the first tick (due now)
@@ -227,13 +201,10 @@ class Resync:
 
     def _begin(self, now: float, why: str) -> None:
         ctx = self._ctx
-        self._requester.refuse_held_back(now)
         self.recovering = True
         self.checking = False
         self._voter.abstaining = True
         self._requester.recovering_state = True
-        if self.store_id:
-            self._note_former(self.store_id)
         self.store_id = self._new_store_id()
         self._answers.clear()
         self._reask_at = now + self._config.max_backoff
@@ -254,24 +225,10 @@ class Resync:
     def on_sync(self, msg: Sync, now: float) -> None:
         """A peer asks what this node knows of it (and, if it lost its state, withdraws what may count its votes)."""
         ctx, peer = self._ctx, msg.sender
-        stores = self.peer_stores.setdefault(peer, {})
-        known_inc = self._incarnations.newest.get(peer, 0)
-        before = [s for s in sorted(stores, key=stores.__getitem__) if s != msg.store]
-        known_store = before[-1] if before else 0  # the latest other store it spoke from
-        vouched = self._vouched(peer, msg.store, msg.prev)
-        if not msg.recover and stores and not vouched and msg.inc <= 1:  # a new store (its first start): a twin's
-            self._refuse_foreign(msg, known_store)  # (a store with a past this peer cannot place: a rollback after
-            return  # this peer lost its records, say: is answered, and the check finds what it forgot)
-        # A store is learned from its own Sync: the first one heard for the node (unless the node is behind what
-        # this peer knows of it: a second process's new store must not take the place of the running one's), one
-        # that continues the known lineage, or a recovery's new store.
-        if stores or msg.recover or msg.inc > known_inc or known_inc == 0:
-            self._learn(peer, msg.store)
         if self.recovering:
             ctx.ignore("sync_while_recovering")  # our own view is incomplete: it asks again
             return
-        if not msg.recover:
-            known_store = msg.store if vouched else 0  # 0: this peer cannot vouch for the asker's store
+        known_inc = self._incarnations.newest.get(peer, 0)
         new_store = bool(msg.recover) and self._handled.get(peer) != msg.store  # a lost store: its inc starts low
         if msg.inc >= known_inc or new_store:  # its newest start: from now on only votes of this boot count
             self.voter_boot[peer] = msg.boot
@@ -280,44 +237,9 @@ class Resync:
             if peer in self._m.voters:  # only a voter's forgotten votes can be counted
                 self._requester.voter_lost_state(peer, now)
         self._incarnations.note(peer, msg.inc)
-        ctx.send(peer, self._answer(peer, msg.store, known_inc, known_store))
+        ctx.send(peer, self._answer(peer, msg.store, known_inc))
 
-    def _vouched(self, peer: str, store: int, prev: tuple[int, ...]) -> bool:
-        """Whether ``store`` (with its former stores ``prev``) is of ``peer``'s lineage as this node knows it."""
-        stores = self.peer_stores.get(peer, {})
-        return store in stores or any(s in stores for s in prev)
-
-    def _learn(self, peer: str, store: int) -> None:
-        """``peer`` speaks from ``store`` now (persisted, committed before anything this event sends)."""
-        stores = self.peer_stores.setdefault(peer, {})
-        if store not in stores:
-            stores[store] = max(stores.values(), default=0) + 1
-            self._ctx.batch.set_meta(f"{PEER_STORE}{peer}:{store}", stores[store])
-            self._ctx.must_commit = True
-
-    def _note_former(self, store: int) -> None:
-        """``store`` was this node's before a recovery: a peer that missed the recovery still knows it by it."""
-        if store not in self.former_stores:
-            self.former_stores.add(store)
-            self._ctx.batch.set_meta(f"{FORMER_STORE}{store}", 1)
-
-    def _refuse_foreign(self, msg: Sync, known_store: int) -> None:
-        """A start check from a store other than the one ``msg.sender`` speaks from: another process with that id,
-        or a replaced store. Nothing here changes (no boot, no incarnation, no vote is learned from it); the answer
-        names the known store, and the asker stops."""
-        ctx, peer = self._ctx, msg.sender
-        ctx.counters["foreign_store"] += 1
-        if (peer, msg.store) not in self._foreign:
-            self._foreign.add((peer, msg.store))
-            _log.warning(
-                "%s: node %s started with store %d, but it speaks from store %d here: another process has its id, or"
-                " its store was replaced; that process is told to stop", ctx.node_id, peer, msg.store, known_store,
-            )
-        answer = SyncState(ctx.node_id, ctx.clock, msg.store, 0, 0, 0, (), (), (), (), (), (), known_store,
-                           self.store_id, self._lineage())
-        ctx.send(peer, answer)
-
-    def _answer(self, peer: str, store: int, known_inc: int, known_store: int) -> SyncState:
+    def _answer(self, peer: str, store: int, known_inc: int) -> SyncState:
         ctx = self._ctx
         own = self._requester.own.values()
         held = [(o.rid, o.ts, o.keep) for o in own if o.state is RequestState.HELD and o.keep]
@@ -331,12 +253,8 @@ class Resync:
         return SyncState(
             ctx.node_id, ctx.clock, store, known_inc, vseq, self._requester.vote_seen.get(peer, 0),
             tuple(held[:MAX_PATH]), tuple(maybe[:MAX_PATH]), tuple(mine[:MAX_PATH]), tuple(waits[:MAX_PATH]),
-            tuple(forced[:MAX_PATH]), tuple(votes[:MAX_PATH]), known_store, self.store_id, self._lineage(),
+            tuple(forced[:MAX_PATH]), tuple(votes[:MAX_PATH]),
         )
-
-    def _lineage(self) -> tuple[int, ...]:
-        """This node's former stores (sorted, at most ``MAX_PATH``), for its `Sync` and `SyncState`."""
-        return tuple(sorted(self.former_stores))[-MAX_PATH:]
 
     def stale_vote(self, msg: Grant) -> bool:
         """Whether ``msg`` is a vote of an older boot of its voter than the one whose `Sync` this node answered
@@ -363,33 +281,12 @@ class Resync:
         ):
             ctx.ignore("bad_sync_answer")
             return
-        if self.peer_stores.get(peer) and not self._vouched(peer, msg.rstore, msg.rprev):
-            ctx.ignore("foreign_sync_answer")  # another process with the peer's id answered (an unchecked twin)
-            return
-        if msg.rstore:
-            self._learn(peer, msg.rstore)  # its first store known here, or one after its recovery (vouched)
         self._due.pop(peer, None)
         if not self.recovering and not self.checking:
             ctx.ignore("late_sync_answer")
             return
-        if self.recovering and msg.kstore not in (0, self.store_id):
-            self._note_former(msg.kstore)  # the store it spoke from before it lost its state
-        elif msg.kstore not in (0, self.store_id):
-            raise ForeignStore(
-                f"{self._where}: peer {peer} knows node {ctx.node_id} by another store ({msg.kstore}; this one is"
-                f" {self.store_id}): another process runs with id {ctx.node_id!r}, or this store is not the one it"
-                " ran with (a deleted store starts a new one). Stop the other process; if this courier's store was"
-                " lost, start it with --lost-store (it then recovers its state from the peers)"
-            )
         if self.checking:
             behind = self._behind(msg)
-            if behind and self._new_store and msg.kstore != self.store_id:  # a past with another store: a twin
-                raise ForeignStore(
-                    f"{self._where}: peer {peer} knows {behind} of node {ctx.node_id}, which this new store never"
-                    f" had: another process runs with id {ctx.node_id!r}, or this store is not the one it ran with"
-                    " (a deleted store starts a new one). Stop the other process; if this courier's store was lost,"
-                    " start it with --lost-store (it then recovers its state from the peers)"
-                )
             if behind:
                 self._voter.forget()  # its votes are those of an older copy: recover like a wiped voter
                 self._begin(now, f"peer {peer} knows {behind}: the store was rolled back")
@@ -513,7 +410,6 @@ class Resync:
                 own.forgot = own.lazy = True
                 requester.ask_voters(own, now, sample=False)
         requester.release_ghosts(now)
-        requester.send_held_back(now)
         self.checking = False
         self._due.clear()
         self._restored_held.clear()
@@ -655,8 +551,7 @@ class Resync:
         for peer, due in list(self._due.items()):
             if due > now and not force:
                 continue
-            sync = Sync(ctx.node_id, ctx.clock, self.store_id, int(self.recovering), ctx.incarnation, ctx.boot,
-                        self._lineage())
+            sync = Sync(ctx.node_id, ctx.clock, self.store_id, int(self.recovering), ctx.incarnation, ctx.boot)
             ctx.send(peer, sync)
             self._due[peer] = now + self._rto.next_interval(self._backoff, peer)
 

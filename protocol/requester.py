@@ -151,7 +151,6 @@ class Requester:
         self.seq_reserved = 0  # ids below this are reserved on disk (meta next_seq): next_seq ≤ seq_reserved
         self.ghost_requests: frozenset[str] = frozenset()  # ids released at start: sent (maybe) but never persisted
         self.recovering_state = False  # the store lost its state (recovery.py): new requests are refused
-        self.holding_back: list[OwnRequest] | None = None  # a new store's start check: requests wait here, unsent
         self.vote_seen: dict[str, int] = {}  # voter -> one past the highest vote number received from it
 
     # ------------------------------------------------------------------------------------------------- views
@@ -313,34 +312,8 @@ class Requester:
         # one that makes the request held, before `Granted`); a crash before that is covered by the ghost release.
         ctx.batch.put_own(rid, own.record())
         ctx.counters["requests"] += 1
-        if self.holding_back is not None:  # a new store's start check: sent once the peers answered
-            self.holding_back.append(own)
-            return own
         self.ask_voters(own, now, self._thrifty_targets(seq))
         return own
-
-    def send_held_back(self, now: float) -> None:
-        """The new store's start check passed: send the requests made meanwhile (those still pending)."""
-        waiting, self.holding_back = self.holding_back or [], None
-        for own in waiting:
-            if own.state is RequestState.PENDING and self.own.get(own.rid) is own:
-                self.ask_voters(own, now, self._thrifty_targets(own.seq))
-                # this node's own vote for it is given now, long after the record reached the disk: committed in
-                # this event, else a lazy grant (record durable) could leave before the vote does (docs/protocol.md,
-                # safety step 1)
-                self._ctx.must_commit = True
-
-    def refuse_held_back(self, now: float) -> None:
-        """The new store's start check turned into a recovery: the requests made meanwhile (never sent) are
-        withdrawn; their ids may be the peers' already."""
-        waiting, self.holding_back = self.holding_back or [], None
-        for own in waiting:
-            if own.state is RequestState.PENDING and self.own.get(own.rid) is own:
-                own.state = RequestState.DONE
-                self.own.pop(own.rid, None)
-                self._ctx.batch.delete_own(own.rid)
-                self._ctx.counters["refused"] += 1
-                self._ctx.emit(Refused(own.rid, own.areas, _RECOVERING))
 
     def release(self, gone: frozenset[str], now: float) -> None:
         """Shrink every held request by ``gone``; `Released` for what is no longer held."""

@@ -482,7 +482,6 @@ def uncontended_messages(nodes: int, acquisitions: int = 10, voters: int | None 
     cluster = Cluster(roster, relation, random.Random(0), NetConfig(drop=0.0, duplicate=0.0), voters=committee)
     for node in roster:
         cluster.start(node)
-    cluster.run_until(0.1)  # the new stores' start checks (one Sync and its answer per pair of nodes)
     acquire = 0
     total = 0
     for _ in range(acquisitions):
@@ -511,7 +510,7 @@ def uncontended_view_messages(nodes: int, voters: int, acquisitions: int = 10, s
                       voters=roster[nodes - voters :])
     for node in roster:
         cluster.start(node)
-    cluster.run_until(0.5 + spacing)  # past the start checks; the window starts between two refresh rounds
+    cluster.run_until(spacing)
     before = cluster.total_counters()["sent_view"]
     for _ in range(acquisitions):
         cluster.request("n0", frozenset({"A"}))

@@ -41,7 +41,6 @@ __all__ = [
     "DURABILITY",
     "SCHEMA_VERSION",
     "Batch",
-    "ForeignStore",
     "MemoryStore",
     "SqliteStore",
     "Store",
@@ -67,10 +66,6 @@ class StoreLocked(ProtocolError):
 class StoreFailure(ProtocolError):
     """A write failed (disk full, I/O error): the node stops answering; the message names the file."""
 
-
-class ForeignStore(StoreFailure):
-    """A peer knows this node's id by another store: another process runs with the id, or the store was replaced
-    (``message`` names the file, the peer and both stores). The node stops, as after a failed write."""
 
 
 @dataclass
@@ -194,12 +189,6 @@ def _apply_to(state: StoreState, batch: Batch) -> None:
             raise ProtocolError(f"unknown store operation {op!r}")
 
 
-def _lost_batch() -> Batch:
-    batch = Batch()
-    batch.set_meta("recovering", 1)  # `StoreState.amnesic`: the start recovers from the peers
-    return batch
-
-
 _MEMORY_IDS = itertools.count(1)
 
 
@@ -223,10 +212,6 @@ class MemoryStore:
     def wipe(self) -> None:
         """Amnesia: every record gone, the store still there (like a deleted WAL)."""
         self._state = StoreState(where="memory store")
-
-    def declare_lost(self) -> None:
-        """As `SqliteStore.declare_lost`."""
-        self.apply(_lost_batch())
 
     def snapshot(self) -> StoreState:
         """A copy of the state now (to `restore` later: a rollback)."""
@@ -368,11 +353,6 @@ class SqliteStore:
     def new_identity(self) -> int:
         """A random store id (after a loss of state was detected)."""
         return new_store_id()
-
-    def declare_lost(self) -> None:
-        """The operator's word that this node's state is lost (its store was deleted or replaced: the peers know the
-        node by another store): the next start recovers it from the peers, as after a deleted WAL."""
-        self.apply(_lost_batch())
 
     def load(self) -> StoreState:
         """Read every table (`StoreDamaged` if a row is not of the expected types)."""

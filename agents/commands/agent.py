@@ -9,11 +9,9 @@ from minifab.agents.errors import InputError
 from minifab.agents.options import (
     add_cache_options,
     add_committee_options,
-    add_lost_store_option,
     add_tls_options,
     add_zenoh_options,
     cache_settings,
-    declare_lost_store,
     protocol_choice,
     zenoh_options,
 )
@@ -51,7 +49,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_tls_options(parser, role="courier", name_from="courier")
     parser.add_argument("--db", metavar="PATH", help="SQLite file of the protocol state (default "
                         "minifab-state/<factory>/<id>.db); the courier's physical state is kept beside it")
-    add_lost_store_option(parser)
     parser.add_argument("--record", metavar="FILE.jsonl", help="this agent's recording (default beside --db)")
     parser.add_argument("--t0", type=float, metavar="EPOCH", help="unix time of t = 0 of the run (default: now)")
     group = parser.add_mutually_exclusive_group()
@@ -98,7 +95,6 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
     listen = parse_endpoints(args.listen, "--listen")
     connect = parse_endpoints(args.connect, "--connect")
     db, record = default_paths(factory, courier, args.db, args.record)
-    declare_lost_store(args, db)
     roster = roster_of(args.roster, courier)
     protocol = protocol_choice(args)
     protocol.committee(roster)  # an explicit voter outside the roster: refused now, naming it

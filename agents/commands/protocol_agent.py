@@ -26,7 +26,7 @@ import os
 import sys
 from pathlib import Path
 
-from minifab.agents.options import add_lost_store_option, add_tls_options, add_zenoh_options, declare_lost_store
+from minifab.agents.options import add_tls_options, add_zenoh_options
 from minifab.agents.runtime.protocol_agent import serve
 
 
@@ -43,12 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     parser.add_argument("--multicast", action="store_true", help="turn multicast scouting on (LAN)")
-    parser.add_argument("--no-gossip", action="store_true",
-                        help="turn Zenoh's gossip scouting off: connect only to the --connect endpoints (partitions)")
     add_zenoh_options(parser)
     add_tls_options(parser, role="courier", name_from="node_id")
     parser.add_argument("--db", type=Path, required=True, help="SQLite file of this node's durable state")
-    add_lost_store_option(parser)
     parser.add_argument(
         "--voters",
         help="comma-separated voter committee, a subset of --roster, the same on every node (default: every node)",
@@ -78,7 +75,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr, format="%(asctime)s %(name)s %(message)s")
-    declare_lost_store(args, args.db)
     profile_to = os.environ.get("MINIFAB_PROFILE_DIR")  # diagnostics: cProfile of each agent process
     if not profile_to:
         return asyncio.run(serve(args))

@@ -320,7 +320,6 @@ async def serve(args: argparse.Namespace) -> int:
         listen=parse_endpoints(args.listen, "--listen"),
         connect=parse_endpoints(args.connect, "--connect"),
         multicast_scouting=args.multicast,
-        gossip_scouting=not getattr(args, "no_gossip", False),
         **zenoh_options(args),
     )
     voters = parse_voters(args.voters, roster)

@@ -14,7 +14,7 @@ import itertools
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from minifab.agents.runtime.supervisor import Child, Event, Supervisor
@@ -144,13 +144,9 @@ class Fleet:
         workdir: Path | None = None,
         extra: Sequence[str] = (),
         tls: Path | None = None,
-        ports: Sequence[int] | None = None,
-        connect: Mapping[str, Sequence[int]] | None = None,
     ) -> None:
         """``tls``: a factory PKI folder (`minifab pki init`): every agent runs with mutual TLS and its own identity
-        folder ``tls/<name>`` (issued now if missing). ``ports``: the agents' listen ports (default: free ones);
-        ``connect``: the ports each agent connects to instead of the others' (e.g. TCP relays a test can cut: give
-        the agents ``--no-gossip`` too)."""
+        folder ``tls/<name>`` (issued now if missing)."""
         self.names = [f"n{i:02d}" for i in range(size)]
         self.tls = tls
         identities: dict[str, Path | None] = dict.fromkeys(self.names)
@@ -163,7 +159,7 @@ class Fleet:
         self.dir = self.supervisor.workdir
         self.cond = self.supervisor.cond
         self.factory = factory
-        self.ports = ports = list(ports) if ports is not None else free_ports(size)
+        self.ports = ports = free_ports(size)
         group_of = {i: set(range(size)) for i in range(size)}
         for group in groups or ():
             for i in group:
@@ -172,7 +168,6 @@ class Fleet:
             AgentProcess(self.supervisor.add(
                 name,
                 protocol_agent_command(factory, name, self.names, ports[i],
-                                       list(connect[name]) if connect is not None else
                                        [ports[j] for j in sorted(group_of[i]) if j != i],
                                        self.dir / f"{name}.sqlite", areas, extra, identities[name]),
                 self.dir / f"{name}.stderr", log_per_life=True))
@@ -210,19 +205,14 @@ class Fleet:
         return self
 
     def wait_mesh(self, timeout: float = 60.0) -> None:
-        """Every agent saw the liveliness token of every agent it is connected to; in a full mesh, every agent's
-        start check (every roster peer's answer, docs/protocol.md "Lost state") ended too, so every voter votes."""
-        full = True
+        """Every agent saw the liveliness token of every agent it is connected to."""
         for i, agent in enumerate(self.agents):
             expected = {self.names[j] for j in self.group_of[i]} - {agent.node_id}
             if len(expected) == len(self.names) - 1:
                 agent.wait("mesh", timeout)
             else:
-                full = False
                 seen: set[str] = set()
                 agent.wait(lambda e, seen=seen, exp=expected: _collect_peers(e, seen) >= exp, timeout)
-        for agent in self.agents if full else ():
-            agent.poll_snapshot(lambda s: not s["checking_state"], timeout)
 
     def close(self, grace: float = STOP_GRACE) -> None:
         """``quit`` to every agent, ``grace`` s for all of them, SIGKILL the rest; remove the temporary folder."""

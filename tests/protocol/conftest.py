@@ -39,8 +39,6 @@ class Manual:
         self.events: dict[str, list[Output]] = {n: [] for n in self.roster}
         for n in self.roster:
             self.boot(n)
-        for n in self.roster:  # every new store's start check (its peers never knew another store of its id)
-            self.end_check(n)
 
     def boot(self, node: str, check: bool = False) -> None:
         """(Re)start ``node``; ``check``: also let its start check end (`end_check`)."""

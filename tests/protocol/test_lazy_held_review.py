@@ -344,8 +344,7 @@ def test_partial_release_before_the_crash_is_durable(manual) -> None:
     assert cluster.stores["x"].load().own[rid]["state"] == "pending"
     cluster.take("x", cluster.nodes["x"].release({"C"}, cluster.now))
     assert cluster.stores["x"].load().own[rid] == {
-        "seq": 0, "ts": cluster.nodes["x"]._requester.own[rid].ts, "areas": ["A", "C"], "state": "held", "keep": ["A"],
-        "lazy": True,
+        "seq": 0, "ts": 1, "areas": ["A", "C"], "state": "held", "keep": ["A"], "lazy": True
     }
     cluster.crash("x")
     cluster.boot("x", check=True)

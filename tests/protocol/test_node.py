@@ -19,24 +19,13 @@ def granted(cluster, node):
     return [e for e in cluster.events[node] if isinstance(e, Granted)]
 
 
-def settle_start_checks(nodes: dict[str, ReservationNode], now: float = 0.0) -> None:
-    """Start every node on its new store and deliver the start checks (each node's `Sync`, the answers) losslessly."""
-    wire = [(n, o) for n, node in nodes.items() for o in [*node.start(now), *node.tick(now)] if isinstance(o, Send)]
-    while wire:
-        sender, item = wire.pop(0)
-        for target in [item.to] if item.to else [p for p in nodes if p != sender]:
-            wire += [(target, o) for o in nodes[target].receive(item.data, sender, now) if isinstance(o, Send)]
-    assert not any(node.checking_state for node in nodes.values())
-
-
 def test_uncontended_grant_costs_two_messages_per_peer(manual) -> None:
     cluster = manual(["a", "b", "c", "d", "e"], RELATION)
-    before = sum(n.counters["sent"] for n in cluster.nodes.values())  # the start checks
     rid = cluster.request("a", {"A"})
     assert cluster.tags() == ["req"] * 4
     cluster.deliver_all()
     assert granted(cluster, "a") == [Granted(rid, frozenset({"A"}))]
-    sent = sum(n.counters["sent"] for n in cluster.nodes.values()) - before
+    sent = sum(n.counters["sent"] for n in cluster.nodes.values())
     assert sent == 2 * (5 - 1)
     assert cluster.nodes["a"].held == {"A"}
 
@@ -120,16 +109,15 @@ def test_relinquished_vote_is_never_counted_again(manual) -> None:
     rid = cluster.request("y", {"A"})
     cluster.wire.clear()
     node = cluster.nodes["y"]
-    boot = {n: cluster.nodes[n]._ctx.boot for n in ("x", "z")}  # the boots whose start checks y answered
-    stale = encode(Grant("z", 5, rid, 3, boot=boot["z"]))
+    stale = encode(Grant("z", 5, rid, 3))
     node.receive(encode(Inquire("z", 5, rid, 3)), "z", 0.0)  # inquiry overtakes its grant: y gives vote 3 back
     out = node.receive(stale, "z", 0.0)
     replies = [decode(o.data) for o in out if isinstance(o, Send)]
     assert replies == [Relinquish("y", replies[0].lc, node.incarnation, rid, 3)]
-    node.receive(encode(Grant("x", 5, rid, 9, boot=boot["x"])), "x", 0.0)
+    node.receive(encode(Grant("x", 5, rid, 9)), "x", 0.0)
     assert node.held == frozenset()  # own vote + x's; z's vote 3 does not count
     assert node.snapshot()["waiting"][0]["votes"] == ["x", "y"]
-    node.receive(encode(Grant("z", 6, rid, 4, boot=boot["z"])), "z", 0.0)  # a fresh vote of z counts
+    node.receive(encode(Grant("z", 6, rid, 4)), "z", 0.0)  # a fresh vote of z counts
     assert node.held == {"A"}
 
 
@@ -454,7 +442,8 @@ def test_sqlite_backed_node_restores_votes_and_holdings(tmp_path) -> None:
 
     stores = {n: SqliteStore(tmp_path / f"{n}.sqlite") for n in XYZ}
     nodes = {n: ReservationNode(n, XYZ, RELATION, stores[n]) for n in XYZ}
-    settle_start_checks(nodes)
+    for node in nodes.values():
+        node.start(0.0)
     rid, out = nodes["x"].request(["A"], 0.0)
     for target in ("y", "z"):
         for reply in nodes[target].receive(out[0].data, "x", 0.0):
@@ -497,9 +486,8 @@ class FailingStore(MemoryStore):
 
 
 def test_no_output_escapes_an_uncommitted_event() -> None:
-    nodes = {n: ReservationNode(n, XYZ, RELATION, MemoryStore()) for n in XYZ}
-    settle_start_checks(nodes)
-    node = nodes["x"]
+    node = ReservationNode("x", XYZ, RELATION, MemoryStore())
+    node.start(0.0)
     node.store = FailingStore()
     _, out = node.request(["A"], 0.0)  # only a Request leaves: its record's commit is deferred
     assert {decode(o.data).TAG for o in out} == {"req"}
@@ -519,12 +507,11 @@ def test_committee_of_voters_grants_a_non_voter_with_two_messages_per_voter(manu
     # the committee's occupancy views to the nodes outside it (a, e) are planning only: counted apart
     assert sorted(w.to for w in cluster.wire if w.message.TAG == "view") == ["a"] * 3 + ["e"] * 3
     cluster.wire.clear()
-    before = sum(n.counters["sent"] - n.counters["sent_view"] for n in cluster.nodes.values())  # start checks
     rid = cluster.request("a", {"A"})  # a is not a voter
     assert sorted(w.to for w in cluster.wire) == list(COMMITTEE)  # only the committee hears the request
     cluster.deliver_all()
     assert granted(cluster, "a") == [Granted(rid, frozenset({"A"}))]
-    protocol = sum(n.counters["sent"] - n.counters["sent_view"] for n in cluster.nodes.values()) - before
+    protocol = sum(n.counters["sent"] - n.counters["sent_view"] for n in cluster.nodes.values())
     assert protocol == 2 * len(COMMITTEE)
     assert cluster.nodes["a"].quorum == 2 and cluster.nodes["a"].voter_grants() == {}
     rid_b = cluster.request("b", {"C"})  # a voter requests: its own vote is local

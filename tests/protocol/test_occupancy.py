@@ -69,7 +69,7 @@ def test_a_view_decodes_only_in_its_exact_shape() -> None:
     data = view_bytes(grants=[("a#0", 3, frozenset({"A"}))], queue=[("e#2", 4, frozenset({"B", "C"}))],
                       done=["e#1"])
     obj = json.loads(data)
-    assert obj == {"v": 4, "t": "view", "s": "b", "c": 1, "inc": 1, "serial": 5,
+    assert obj == {"v": 3, "t": "view", "s": "b", "c": 1, "inc": 1, "serial": 5,
                    "grants": [["a#0", 3, ["A"]]], "queue": [["e#2", 4, ["B", "C"]]], "done": ["e#1"]}
     assert decode(data, sender="b") == OccupancyView("b", 1, 1, 5, (("a#0", 3, frozenset({"A"})),),
                                                      (("e#2", 4, frozenset({"B", "C"})),), ("e#1",))
@@ -230,22 +230,18 @@ def test_a_node_outside_the_committee_converges_after_loss_and_a_partition_heal(
     for node in roster:
         cluster.start(node)
     cluster.run_until(0.5)
-    while any(cluster.nodes[n].checking_state for n in roster):  # the new stores' start checks, over the loss
-        assert cluster.loop.now < 30.0, "the start checks do not end"
-        cluster.run_until(cluster.loop.now + 0.5)
     cluster.network.partition([set(committee) | {outside[0]}, set(outside[1:])])  # the others hear no view
     cluster.request(outside[0], frozenset({"A"}))
     cluster.request(committee[0], frozenset({"C"}))
-    start = cluster.loop.now
-    cluster.run_until(start + 1.5)
+    cluster.run_until(2.0)
     assert cluster.nodes[outside[0]].held == {"A"} and cluster.nodes[committee[0]].held == {"C"}
     expected = {(outside[0], frozenset({"A"})), (committee[0], frozenset({"C"}))}
     blind = cluster.nodes[outside[1]]
     assert not expected & set(blind.occupancy_view()[0])
     cluster.network.heal()
-    # two whole refresh rounds after the heal (the refreshes are 1 s apart: the first one after the heal may still
+    # two whole refresh rounds after the heal (the refreshes are 1 s apart from the start: the one at 2.0 s may still
     # meet the partition): some refresh of a voter that knows a request gets through the 30 % loss w.h.p.
-    cluster.run_until(start + 1.5 + 3 * NodeConfig().view_refresh)
+    cluster.run_until(2.0 + 3 * NodeConfig().view_refresh)
     for node in outside:
         view = cluster.nodes[node].occupancy_view()
         assert set(view[0]) == expected and view[1] == (), (node, view)

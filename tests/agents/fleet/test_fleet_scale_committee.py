@@ -99,7 +99,6 @@ def test_voter_occupancy_matches_the_snapshot():
 
     for n, node in nodes.items():
         handle(n, node.start(0.0))
-        handle(n, node.tick(0.0))  # the start check's Sync leaves with the first tick; requests wait for it
     for n, areas in (("n1", {"a"}), ("n2", {"b"}), ("n3", {"c", "d"}), ("n1", {"d"})):
         handle(n, nodes[n].request(areas, 0.1)[1])
     while wire:

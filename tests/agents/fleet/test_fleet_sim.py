@@ -37,12 +37,9 @@ def assert_clean(summary):
 
 
 def test_grid_four_couriers_crossing_missions_all_done():
-    """The crossing is chaotic: seated 10 ms later (every new store's start check, issue 13), C3 goes idle on the
-    ``sw`` corner C2 is bound for, and C2 reroutes and withdraws for about a minute before C3 makes way (issue 16:
-    untangling, not avoidance). All eight missions are done by 240 s (by 120 s before that change)."""
     grid = load_layout(bundled_layout("grid"))
     summary = scripted(grid, ["sw", "ne", "se", "nw"],
-                       [["ne", "e1"], ["sw", "w2"], ["nw", "w2"], ["se", "e1"]], 240)
+                       [["ne", "e1"], ["sw", "w2"], ["nw", "w2"], ["se", "e1"]], 120)
     assert_clean(summary)
     assert summary["missions_completed"] == 8
     assert summary["audit"] == "records"  # every 10 ms state went through the monitor's Auditor

@@ -51,7 +51,6 @@ def cluster(pki):
 
     for n in ROSTER:
         take(n, nodes[n].start(0.0))
-        take(n, nodes[n].tick(0.0))  # the start check's Sync leaves with the first tick
     settle(set(ROSTER))
     return nodes, stores, take, settle, boot
 

@@ -12,8 +12,6 @@ import itertools
 import pytest
 
 from minifab.agents.runtime.protocol_fleet import Fleet, count_overlaps
-from minifab.protocol.zenoh_config import free_ports
-from minifab.testing.relays import Relays
 
 pytestmark = pytest.mark.integration
 
@@ -132,30 +130,21 @@ def test_lazy_held_sigkilled_holder_recovers_its_area_from_the_voters(tmp_path):
 
 
 def test_partitioned_minority_never_grants(tmp_path):
-    """Five agents linked through TCP relays (gossip off), split 2 | 3 once every start check passed (a start needs
-    every roster peer's answer): the majority side grants, the minority never does."""
-    names = [f"n{i:02d}" for i in range(5)]
-    ports = free_ports(len(names) + Relays.count(len(names)))
-    relays = Relays(dict(zip(names, ports[: len(names)], strict=True)), ports[len(names):])
-    connect = {n: [link.port for (i, _), link in relays.links.items() if i == n] for n in names}
-    try:
-        with Fleet(5, areas=["A", "B"], workdir=tmp_path, ports=ports[:5], connect=connect,
-                   extra=["--acquire-timeout", "2", "--no-gossip"]) as fleet:  # fmt: skip
-            fleet.wait_mesh(30)
-            relays.partition(names[:2], names[2:])
-            minority, majority = fleet.agents[:2], fleet.agents[2:]
-            marks = [agent.mark() for agent in minority]
-            minority[0].send("acquire m A")
-            minority[1].send("acquire m2 B")
-            assert majority[0].request("acquire M A", "granted", 10)["areas"] == ["A"]
-            assert majority[1].request("acquire M2 B", "granted", 10)["areas"] == ["B"]
-            for agent, mark in zip(minority, marks, strict=True):
-                answer = agent.wait(lambda e: e["event"] in ("granted", "refused", "timeout"), 20, mark)
-                assert answer["event"] == "timeout", f"{agent.node_id} on the minority side got {answer}"
-                snap = agent.request("snapshot", "snapshot", 10)["snapshot"]
-                assert snap["held"] == []
-    finally:
-        relays.close()
+    """Five agents split 2 | 3 by endpoints: the majority side grants, the minority never does."""
+    with Fleet(5, areas=["A", "B"], workdir=tmp_path, groups=[[0, 1], [2, 3, 4]],
+               extra=["--acquire-timeout", "2"]) as fleet:  # fmt: skip
+        fleet.wait_mesh(30)
+        minority, majority = fleet.agents[:2], fleet.agents[2:]
+        marks = [agent.mark() for agent in minority]
+        minority[0].send("acquire m A")
+        minority[1].send("acquire m2 B")
+        assert majority[0].request("acquire M A", "granted", 10)["areas"] == ["A"]
+        assert majority[1].request("acquire M2 B", "granted", 10)["areas"] == ["B"]
+        for agent, mark in zip(minority, marks, strict=True):
+            answer = agent.wait(lambda e: e["event"] in ("granted", "refused", "timeout"), 20, mark)
+            assert answer["event"] == "timeout", f"{agent.node_id} on the minority side got {answer}"
+            snap = agent.request("snapshot", "snapshot", 10)["snapshot"]
+            assert snap["held"] == []
 
 
 def test_committee_contention_and_committee_minority(tmp_path):

@@ -21,10 +21,6 @@ async def fleet(hub):
         node = ReservationNode(name, ROSTER, CONFLICTS, MemoryStore())
         runners[name] = NodeRunner(node, InMemoryTransport(hub, name, ROSTER))
         await runners[name].start()
-    deadline = asyncio.get_running_loop().time() + 10.0
-    while any(r.node.checking_state for r in runners.values()):  # every new store's start check (all peers)
-        assert asyncio.get_running_loop().time() < deadline, "the start checks do not end"
-        await asyncio.sleep(0.01)
     return runners
 
 
