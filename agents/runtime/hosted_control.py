@@ -30,7 +30,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from minifab.agents.runtime.control_loop import WATCHDOG_PERIODS, ControlLoop, PlanarPlant, next_period
+from minifab.agents.runtime.control_loop import (
+    WATCHDOG_PERIODS,
+    ControlLoop,
+    PlanarPlant,
+    next_period,
+    schedule_fifo,
+)
 from minifab.agents.runtime.thread_cpu import CONTROL_THREAD, name_this_thread
 from minifab.control.plant import PlantConfig
 from minifab.control.plant_batch import BatchPlantStepper, PlantRow
@@ -117,13 +123,14 @@ class HostedControl(threading.Thread):
         """SCHED_FIFO at `realtime` while the thread has loops to step, normal scheduling while it idles."""
         if self.realtime <= 0 or on == (self.scheduling != "SCHED_OTHER"):
             return
+        if on:
+            self.scheduling = schedule_fifo(self.realtime, "host control thread")
+            if self.scheduling == "SCHED_OTHER":
+                self.realtime = 0  # refused (said once): never asked again
+            return
         try:
-            if on:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.realtime))
-                self.scheduling = f"SCHED_FIFO:{self.realtime}"
-            else:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                self.scheduling = "SCHED_OTHER"
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            self.scheduling = "SCHED_OTHER"
         except (OSError, AttributeError) as error:
             log.warning("host control thread: cannot use SCHED_FIFO (%s); running SCHED_OTHER", error)
             self.realtime = 0
