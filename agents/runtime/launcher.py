@@ -371,13 +371,43 @@ class Fleet:
             f"timed out after {timeout:g} s waiting for {what} (run folder {self.workdir}); {self.status()}"))
 
     def status(self) -> str:
-        """One line per process: alive or not, its life and its last few events (for a timeout's message)."""
+        """One line per process: alive or not, its life and its last few events, and for a courier where its own
+        recording last put it (for a timeout's message)."""
         lines = []
         for name, proc in self.procs.items():
             last = [e.get("event") for e in proc.events[-4:]]
+            where = self._whereabouts(name) if name in self.ids else ""
             lines.append(f"{name}: {'running' if proc.alive() else 'not running'}, life {proc.lives}, last events "
-                         f"{last}")
+                         f"{last}{where}")
         return "processes: " + "; ".join(lines)
+
+    def _whereabouts(self, name: str, tail_bytes: int = 64 * 1024) -> str:
+        """From the end of the courier's own recording: its last state (t, area, held) and its last protocol
+        records (request, grant, withdraw, deadlock), or "" when there is none yet."""
+        path = self.workdir / f"{name}.jsonl"
+        try:
+            with path.open("rb") as file:
+                file.seek(max(0, path.stat().st_size - tail_bytes))
+                lines = file.read().decode("utf-8", "replace").splitlines()[1:]
+        except OSError:
+            return ""
+        state, protocol = None, []
+        for line in lines:
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            kind = record.get("type")
+            if kind == "state":
+                state = record
+            elif kind in ("request", "grant", "release", "withdraw", "deadlock"):
+                protocol.append(f"{record.get('t', 0):.1f} {kind} {record.get('area', record.get('event', ''))}")
+        found = []
+        if state is not None:
+            found.append(f"at t={state.get('t', 0):.2f} in {state.get('area')} holding {state.get('held')}")
+        if protocol:
+            found.append(f"last {', '.join(protocol[-4:])}")
+        return f" ({'; '.join(found)})" if found else ""
 
     def wait_started(self, timeout: float = 120.0, names: Sequence[str] | None = None) -> None:
         """Every agent of ``names`` (default: all) reported ``started`` in its current life."""

@@ -47,6 +47,28 @@ def test_grid_four_couriers_crossing_missions_all_done():
     assert summary["longest_wait_s"] < summary["wait_bound_s"]
 
 
+@pytest.mark.parametrize("seed", [4, 6])
+def test_grid_cyclic_exchange_of_the_process_test_is_live_in_virtual_time(seed):
+    """The crossing of tests/agents/runtime/test_crossing.py[grid] (a cyclic exchange: two head-on pairs and a third
+    courier in the only way out), with 20 ms network delays: the two seeds of 40 that took longest (34–43 s, the
+    others 3–12 s) finish every mission within the documented wait bound, deterministically. The process test's own
+    deadline is a failure detector only: real processes on a loaded machine are slower and not reproducible."""
+    import dataclasses
+
+    from minifab.agents.fleet.simulation import FLEET_NET
+
+    grid = load_layout(bundled_layout("grid"))
+    starts = ["nw", "ne", "e1", "sw"]
+    places = [StartPlace(grid.station(s).area, grid.station(s).pose, s) for s in starts]
+    missions = ScriptedMissions({"C1": ["ne"], "C2": ["e1"], "C3": ["sw"], "C4": ["nw"]})
+    config = FleetConfig(couriers=4, sim_seconds=60, seed=seed, net=dataclasses.replace(FLEET_NET, delay_max=0.02))
+    summary = FleetSim(grid, config, missions=missions, places=places).run()
+    assert_clean(summary)
+    assert summary["missions_completed"] == 4
+    assert summary["deadlocks_detected"] > 0  # the head-on pairs do meet
+    assert summary["longest_wait_s"] < summary["wait_bound_s"]
+
+
 def test_minifactory_four_couriers_crossing_missions_all_done():
     factory = load_layout(bundled_layout("minifactory"))
     summary = scripted(factory, ["load", "screw", "glue", "inspect"],

@@ -22,7 +22,9 @@ def test_crossing_missions_are_collision_free_and_complete(launch, rt, layout):
     starts, missions = CASES[layout]
     fleet = launch(layout, starts=starts, missions=missions, monitor=layout == "minifactory")
     fleet.go(timeout=120)
-    rt.wait_missions(fleet, missions, timeout=120)
+    # A failure detector, not a timing contract: the grid's cyclic exchange meets two head-on pairs whose resolution
+    # takes 3–43 s in virtual time (tests/agents/fleet/test_fleet_sim.py) and longer on a loaded machine
+    rt.wait_missions(fleet, missions, timeout=300)
     codes = fleet.stop()
     assert all(code == 0 for code in codes.values()), codes  # clean shutdown of every process
     summary = rt.audit(fleet)
