@@ -50,7 +50,7 @@ __all__ = [
     "request_seq",
 ]
 
-VERSION = 3
+VERSION = 4
 MAX_MESSAGE_BYTES = 64 * 1024
 MAX_ID_CHARS = 128
 MAX_AREAS = 1024
@@ -261,7 +261,9 @@ class SyncState(Message):
     it recovers (``maybe`` held), as [rid, ts, areas]; the grants this peer (a voter) holds for the node's requests
     (``mine``) and the node's requests waiting here (``waits``); this peer's force-released incarnations
     (``forced``); the votes of the node this peer counts for its own requests (``votes``, [rid, vote number]: a
-    rolled-back voter finds here a vote it does not hold)."""
+    rolled-back voter finds here a vote it does not hold); ``boot``: the boot of the `Sync` answered (the asker
+    takes only answers to its current start: a delayed answer to its previous start, with the same store, is not
+    one)."""
 
     store: int
     vinc: int
@@ -273,6 +275,7 @@ class SyncState(Message):
     waits: tuple[tuple[str, int, frozenset[str]], ...]
     forced: tuple[tuple[str, int], ...]
     votes: tuple[tuple[str, int], ...] = ()
+    boot: int = 0
 
     TAG: ClassVar[str] = "state"
 

@@ -308,7 +308,9 @@ class ReservationNode:
             self._voter.restore(state.grants, state.tombstones, state.low_water, meta.get("next_grant", 0))
             self._forcer.restore(state.forces, now)
             self._incarnations.forced.update(state.forced)
-            check = not state.amnesic and meta.get("incarnation", 0) > 0  # the start check runs (recovery.py)
+            # a pending record is kept, maybe held, until the start check or the recovery resolves it (recovery.py):
+            # a store that recovers (or whose recovery was under way) may have been rolled back from after its grant
+            check = state.amnesic or meta.get("incarnation", 0) > 0
             for rid in self._requester.restore(state.own, next_seq, durable_seq, now, check):
                 self._prober.arm(rid, now)
             self._resync.start(state, now)  # lost state: recover it from the peers; else check the store with them

@@ -168,6 +168,7 @@ class Resync:
         self._due: dict[str, float] = {}
         self._backoff: dict[str, float] = {}
         self._handled: dict[str, int] = {}  # peer -> its recovering store id whose Sync this node handled
+        self._lost_seen: dict[str, int] = {}  # peer -> its newest recovering store id seen in a Sync
         self._reask_at = 0.0
 
     # -------------------------------------------------------------------------------------------- start
@@ -225,6 +226,12 @@ class Resync:
     def on_sync(self, msg: Sync, now: float) -> None:
         """A peer asks what this node knows of it (and, if it lost its state, withdraws what may count its votes)."""
         ctx, peer = self._ctx, msg.sender
+        if msg.recover and self._lost_seen.get(peer) != msg.store:  # the peer lost its store since it answered us:
+            self._lost_seen[peer] = msg.store  # what it reported (its maybe-held requests) may be gone: ask again
+            if peer in self._answers and (self.checking or self.recovering):
+                del self._answers[peer]
+                self._due[peer] = now
+                self._backoff[peer] = self._rto.current()
         if self.recovering:
             ctx.ignore("sync_while_recovering")  # our own view is incomplete: it asks again
             return
@@ -237,9 +244,9 @@ class Resync:
             if peer in self._m.voters:  # only a voter's forgotten votes can be counted
                 self._requester.voter_lost_state(peer, now)
         self._incarnations.note(peer, msg.inc)
-        ctx.send(peer, self._answer(peer, msg.store, known_inc))
+        ctx.send(peer, self._answer(peer, msg.store, known_inc, msg.boot))
 
-    def _answer(self, peer: str, store: int, known_inc: int) -> SyncState:
+    def _answer(self, peer: str, store: int, known_inc: int, boot: int) -> SyncState:
         ctx = self._ctx
         own = self._requester.own.values()
         held = [(o.rid, o.ts, o.keep) for o in own if o.state is RequestState.HELD and o.keep]
@@ -253,7 +260,7 @@ class Resync:
         return SyncState(
             ctx.node_id, ctx.clock, store, known_inc, vseq, self._requester.vote_seen.get(peer, 0),
             tuple(held[:MAX_PATH]), tuple(maybe[:MAX_PATH]), tuple(mine[:MAX_PATH]), tuple(waits[:MAX_PATH]),
-            tuple(forced[:MAX_PATH]), tuple(votes[:MAX_PATH]),
+            tuple(forced[:MAX_PATH]), tuple(votes[:MAX_PATH]), boot,
         )
 
     def stale_vote(self, msg: Grant) -> bool:
@@ -269,7 +276,7 @@ class Resync:
     def on_state(self, msg: SyncState, now: float) -> None:
         """A peer's answer: a rollback shows here (start check), or one more piece of a recovery."""
         ctx, peer = self._ctx, msg.sender
-        if msg.store != self.store_id:
+        if msg.store != self.store_id or msg.boot != ctx.boot:  # an answer to another store, or to an earlier start
             ctx.ignore("old_sync_answer")
             return
         if any(request_owner(rid) != peer for rid, _, _ in msg.held + msg.maybe) or any(

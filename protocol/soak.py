@@ -80,6 +80,26 @@ class RandomCourier:
     def begin(self) -> None:
         """Called at (re)start: reconcile (whatever the node still holds is released after a while), then work."""
         self._later(self.config.hold, self._step)
+        self._watch()
+
+    def _watch(self) -> None:
+        """Every ``hold[1]`` s while this process runs: give up the recovering requests it is not physically in (a
+        courier knows where it is; the votes alone cannot always resolve them, recovery.py)."""
+        def run() -> None:
+            if self._instance is not None:
+                self._abandon_elsewhere()
+                self._watch()
+
+        self.cluster.loop.after(self.config.hold[1], run)
+
+    def _abandon_elsewhere(self) -> None:
+        instance = self._instance
+        if instance is None:
+            return
+        occupied = self.cluster.unrecovered.get(self.node, frozenset())  # where it physically is, not held again
+        for rid, areas in list(instance.recovering.items()):  # maybe held: but the courier knows it is not there
+            if not areas & occupied and self._instance is not None:
+                self.cluster.abandon(self.node, rid)
 
     def _later(self, span: tuple[float, float], action: Callable[[], None]) -> None:
         def run() -> None:
@@ -96,10 +116,7 @@ class RandomCourier:
         instance = self._instance
         if instance is None:
             return
-        occupied = self.cluster.unrecovered.get(self.node, frozenset())  # where it physically is, not held again
-        for rid, areas in list(instance.recovering.items()):  # maybe held: but the courier knows it is not there
-            if not areas & occupied and self._instance is not None:
-                self.cluster.abandon(self.node, rid)
+        self._abandon_elsewhere()
         if self.pending is not None or self._instance is None:
             return
         budget_left = self.log.budget[self.node] > 0

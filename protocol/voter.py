@@ -37,7 +37,7 @@ from __future__ import annotations
 
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from minifab.protocol.config import NodeConfig
@@ -284,8 +284,8 @@ class Voter:
                 self._send(ballot.requester, self._grant_message(ballot))
                 ballot.echo_at, ballot.echo_backoff = now + self._rto.current(), self._rto.current()
         unheard, self._unheard = self._unheard, []
-        for msg in unheard:
-            self.on_request(msg, now)
+        for msg in unheard:  # asked in an incarnation a recovery may have left since: heard as the current one's
+            self.on_request(replace(msg, inc=max(msg.inc, self._ctx.incarnation)), now)
 
     def forget(self) -> None:
         """A rollback was found: drop every ballot (as if wiped; the recovery learns what is held). Tombstones and

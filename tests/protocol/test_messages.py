@@ -143,7 +143,8 @@ def _raw(**changes) -> bytes:
         (b"[1, 2]", "not a JSON object"),
         (_raw(v=1), "unknown protocol version"),  # version 1: Grant and Queued without "inc"
         (_raw(v=2), "unknown protocol version"),  # the previous version: Grant and Sync without "b"
-        (_raw(v=4), "unknown protocol version"),
+        (_raw(v=3), "unknown protocol version"),  # the previous version: SyncState without "b"
+        (_raw(v=5), "unknown protocol version"),
         (_raw(v=True), "unknown protocol version"),
         (_raw(t="launch"), "unknown message type"),
         (_raw(extra=1), "unexpected keys"),
@@ -195,5 +196,5 @@ def test_encode_refuses_oversize() -> None:
 
 def test_wire_form_is_compact_and_versioned() -> None:
     data = encode(ForceRelease("op", 3, "c1", "op.1.1"))
-    assert data == b'{"v":3,"t":"force","s":"op","c":3,"courier":"c1","op":"op.1.1"}'
+    assert data == b'{"v":4,"t":"force","s":"op","c":3,"courier":"c1","op":"op.1.1"}'
     assert decode(encode(ForceAck("c1", 0, "c1", "op.1.1"))).op == "op.1.1"

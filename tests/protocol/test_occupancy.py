@@ -69,7 +69,7 @@ def test_a_view_decodes_only_in_its_exact_shape() -> None:
     data = view_bytes(grants=[("a#0", 3, frozenset({"A"}))], queue=[("e#2", 4, frozenset({"B", "C"}))],
                       done=["e#1"])
     obj = json.loads(data)
-    assert obj == {"v": 3, "t": "view", "s": "b", "c": 1, "inc": 1, "serial": 5,
+    assert obj == {"v": 4, "t": "view", "s": "b", "c": 1, "inc": 1, "serial": 5,
                    "grants": [["a#0", 3, ["A"]]], "queue": [["e#2", 4, ["B", "C"]]], "done": ["e#1"]}
     assert decode(data, sender="b") == OccupancyView("b", 1, 1, 5, (("a#0", 3, frozenset({"A"})),),
                                                      (("e#2", 4, frozenset({"B", "C"})),), ("e#1",))

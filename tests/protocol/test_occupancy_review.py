@@ -69,7 +69,7 @@ def test_no_view_changes_a_vote_a_grant_a_request_or_the_store(manual, sequence)
             out = cluster.nodes[to].receive(view_bytes(sender, inc, serial, grants, queue, 1, done), sender,
                                             cluster.now)
             # nothing but (maybe) this node's own due view refresh: no vote, grant, queue report or Granted
-            assert all(isinstance(o, Send) and o.data.startswith(b'{"v":3,"t":"view"') for o in out), out
+            assert all(isinstance(o, Send) and o.data.startswith(b'{"v":4,"t":"view"') for o in out), out
     after = {n: (state_of(node), cluster.stores[n].load()) for n, node in cluster.nodes.items()}
     assert after == before
 
@@ -92,7 +92,7 @@ def test_hostile_views_are_dropped_counted_and_logged_at_most_once_per_interval(
             json.dumps({**raw, "queue": [["e#0", 1, ["A"]]]}).encode(),  # granted and waiting at once
             json.dumps({**raw, "done": ["e#1", "e#1"]}).encode(),
             json.dumps({**raw, "grants": [[f"e#{i}", 1, ["A"]] for i in range(2049)]}).encode(),
-            b'{"v":3,"t":"view"' + b" " * MAX_MESSAGE_BYTES + b"}",  # oversize
+            b'{"v":4,"t":"view"' + b" " * MAX_MESSAGE_BYTES + b"}",  # oversize
         ],
         "out_of_bounds_clock": [view_bytes(lc=2**41), view_bytes(grants=[("e#0", 2**41, frozenset({"A"}))])],
         "out_of_bounds_inc": [view_bytes(inc=2**21)],
@@ -225,7 +225,7 @@ def _run(seed: int, duration: float, net: NetConfig, crash_voters: bool, amnesia
     original = cluster._deliver
 
     def counting(sender: str, to: str, data: bytes) -> None:
-        if data.startswith(b'{"v":3,"t":"view"'):
+        if data.startswith(b'{"v":4,"t":"view"'):
             received[(to, int(cluster.loop.now))] += 1
             view = json.loads(data)
             inc = view["inc"]
