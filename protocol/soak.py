@@ -5,6 +5,7 @@
 * :func:`run_seed` — one seeded scenario with faults (crashes, partitions, an operator removal), then a fault-free
   settling phase and the **liveness check**: every request resolved, everything released, no voter state left.
   Safety is checked by the `Cluster` after every event.
+* :func:`run_seeds` — many seeded scenarios, in worker processes when asked (the results do not depend on it).
 * :data:`SCENARIOS` / :func:`scenario_for` — the named scenario families ``minifab soak protocol`` rotates through.
 * :func:`uncontended_messages` — the message cost of one courier acquiring alone on a lossless network (occupancy
   views apart); :func:`uncontended_view_messages` — the occupancy views that acquisition costs.
@@ -16,9 +17,11 @@ planning with views of voting members that show nothing held or waiting.
 
 from __future__ import annotations
 
+import logging
+import multiprocessing
 import random
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from minifab.protocol.config import NodeConfig, default_committee
@@ -39,6 +42,7 @@ __all__ = [
     "WorkloadConfig",
     "random_relation",
     "run_seed",
+    "run_seeds",
     "scenario_for",
     "uncontended_messages",
     "uncontended_view_messages",
@@ -465,6 +469,20 @@ def run_seed(seed: int, config: ScenarioConfig = ScenarioConfig()) -> SimResult:
         storage_faults=dict(storage_faults),
         view_messages=totals["sent_view"],
     )
+
+
+def _run_task(task: tuple[int, ScenarioConfig]) -> SimResult:
+    logging.getLogger("minifab.protocol").setLevel(logging.ERROR)  # simulated operators warn by the hundred
+    return run_seed(*task)
+
+
+def run_seeds(tasks: Sequence[tuple[int, ScenarioConfig]], jobs: int = 1) -> list[SimResult]:
+    """`run_seed` for every ``(seed, config)`` of ``tasks``, in task order; ``jobs`` > 1: in that many worker
+    processes (spawned: a run depends only on its seed and config, so the results are the same)."""
+    if jobs <= 1 or len(tasks) < 2:
+        return [run_seed(*task) for task in tasks]
+    with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks))) as pool:
+        return pool.map(_run_task, tasks, chunksize=max(1, min(64, len(tasks) // (8 * jobs))))
 
 
 def _views_converged(cluster: Cluster, voters: list[str] | None) -> list[str]:

@@ -11,25 +11,12 @@ from minifab.protocol import simnet, soak
 from minifab.protocol.config import NodeConfig
 from minifab.protocol.conflicts import ConflictRelation
 from minifab.protocol.context import Membership
-from minifab.protocol.soak import SCENARIOS, run_seed, scenario_for, uncontended_messages
+from minifab.protocol.soak import SCENARIOS, run_seed, run_seeds, scenario_for, uncontended_messages
 
 CHUNK = 100
 DEFAULT_SEEDS = 2000
-
-
-def _failures(seeds, config):
-    results = [run_seed(seed, config) for seed in seeds]
-    bad = [(r.seed, r.violations[:2], r.liveness[:2]) for r in results if not r.ok]
-    return results, bad
-
-
-@pytest.mark.parametrize("start", range(0, DEFAULT_SEEDS, CHUNK))
-def test_default_scenario_is_safe_and_live(start: int) -> None:
-    results, bad = _failures(range(start, start + CHUNK), SCENARIOS["default"])
-    assert bad == []
-    assert sum(r.grants for r in results) > CHUNK  # the runs do real work...
-    assert sum(r.crashes for r in results) > 0 and sum(r.partitions for r in results) > 0  # ...under faults
-
+#: Worker processes for the seeded runs (the machine's 2 cores; the results do not depend on it, `run_seeds`).
+JOBS = 2
 
 FAMILY_SEEDS = [
     ("clean", 40),
@@ -46,10 +33,37 @@ FAMILY_SEEDS = [
 ]
 
 
+@pytest.fixture(scope="module")
+def seeded() -> dict[str, list]:
+    """Every seeded run of this module, at once in `JOBS` worker processes: family → results in seed order
+    (``default``: seeds 0…1999; the others: 10,000 on)."""
+    tasks = [("default", seed) for seed in range(DEFAULT_SEEDS)]
+    tasks += [(family, seed) for family, count in FAMILY_SEEDS for seed in range(10_000, 10_000 + count)]
+    results = run_seeds([(seed, SCENARIOS[family]) for family, seed in tasks], jobs=JOBS)
+    by_family: dict[str, list] = {}
+    for (family, _), result in zip(tasks, results, strict=True):
+        by_family.setdefault(family, []).append(result)
+    return by_family
+
+
+def _bad(results):
+    return [(r.seed, r.violations[:2], r.liveness[:2]) for r in results if not r.ok]
+
+
+@pytest.mark.parametrize("start", range(0, DEFAULT_SEEDS, CHUNK))
+def test_default_scenario_is_safe_and_live(seeded, start: int) -> None:
+    results = seeded["default"][start:start + CHUNK]
+    assert [r.seed for r in results] == list(range(start, start + CHUNK))
+    assert _bad(results) == []
+    assert sum(r.grants for r in results) > CHUNK  # the runs do real work...
+    assert sum(r.crashes for r in results) > 0 and sum(r.partitions for r in results) > 0  # ...under faults
+
+
 @pytest.mark.parametrize(("family", "seeds"), FAMILY_SEEDS)
-def test_other_scenario_families_are_safe_and_live(family: str, seeds: int) -> None:
-    results, bad = _failures(range(10_000, 10_000 + seeds), SCENARIOS[family])
-    assert bad == []
+def test_other_scenario_families_are_safe_and_live(seeded, family: str, seeds: int) -> None:
+    results = seeded[family]
+    assert [r.seed for r in results] == list(range(10_000, 10_000 + seeds))
+    assert _bad(results) == []
     if family in ("contended", "committee_contended"):
         assert sum(r.deadlocks for r in results) > 0  # hold-and-wait cycles happen and get resolved
     if family.startswith("committee"):
@@ -65,6 +79,11 @@ def test_other_scenario_families_are_safe_and_live(family: str, seeds: int) -> N
         assert sum(r.recovered for r in results) > 0 and sum(r.view_messages for r in results) > 0
         assert sum(r.storage_faults.get("amnesia", 0) + r.storage_faults.get("rollback", 0) for r in results) > 0
         assert sum(r.crashes for r in results) > 0 and sum(r.partitions for r in results) > 0
+
+
+def test_worker_processes_give_the_same_runs_as_one_process() -> None:
+    tasks = [(seed, SCENARIOS[family]) for seed, family in ((1, "default"), (10_003, "lazy"), (10_004, "faulty"))]
+    assert run_seeds(tasks, jobs=2) == [run_seed(*task) for task in tasks]
 
 
 def test_ci_runs_at_least_2000_seeds() -> None:
