@@ -73,6 +73,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="accept test-only faults as 'fault ...' lines on stdin (drive out of the held areas, "
                              "slow control loop; docs/testing.md); only the process that started the agent can send "
                              "them")
+    parser.add_argument("--no-park", dest="park", action="store_false",
+                        help="once its missions are done (or between random ones) the courier stays where it is "
+                             "instead of driving to a parking station; it still steps aside for others")
     add_cache_options(parser)
     add_committee_options(parser, voters_help="; every agent of a factory must be given the same committee")
     parser.set_defaults(func=run)
@@ -109,7 +112,7 @@ def settings_from(args: argparse.Namespace) -> AgentSettings:
         t0=args.t0, missions=missions, seed=args.seed, dt=args.control_period, stop_on_eof=args.stop_on_eof,
         stats_every=args.stats_every, realtime=args.realtime, wait_go=args.wait_go, plant=args.plant,
         plant_seed=args.plant_seed, test_faults=args.test_faults, no_peer_warning=args.no_peer_warning,
-        cache=cache_settings(args),
+        cache=cache_settings(args), park=args.park,
     )
 
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import gc
 import json
 import logging
@@ -61,6 +62,7 @@ import zenoh
 from minifab.agents import recording as rec
 from minifab.agents.brain.actions import BrainOutput, ReleaseAreas, RequestAreas, WithdrawRequest
 from minifab.agents.brain.brain import CourierBrain
+from minifab.agents.brain.config import DEFAULT_CONFIG
 from minifab.agents.brain.plant import plant_courier_brain
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import RandomMissions, ScriptedMissions
@@ -131,6 +133,7 @@ class AgentSettings:
     cache: CacheSettings = field(default_factory=CacheSettings)  # the layout certification cache (`layouts.cache`)
     no_peer_warning: float = DEFAULT_NO_PEER_WARNING  # s alone before a `no_peer` line (`peer_watch`; 0: never)
     protocol: ProtocolChoice = field(default_factory=ProtocolChoice)  # committee, lazy held, thrifty (`committee`)
+    park: bool = True  # idle: drive to a parking station ("park…") if the layout has one; False: stay where it is
 
 
 def emit(event: str, t: float, **fields: Any) -> None:
@@ -385,10 +388,11 @@ class Agent:
         if persisted is not None:
             self.counters.update(missions_started=persisted.missions_started, missions_done=persisted.missions_done)
         missions = CountingMissions(mission_source(layout, settings, persisted), self.counters)
+        config = dataclasses.replace(DEFAULT_CONFIG, park=settings.park)
         if self.plant_layout is not None:
-            brain = plant_courier_brain(self.plant_layout, self.id, missions)
+            brain = plant_courier_brain(self.plant_layout, self.id, missions, config=config)
         else:
-            brain = CourierBrain(layout, self.id, missions, control_period=settings.dt)
+            brain = CourierBrain(layout, self.id, missions, control_period=settings.dt, config=config)
         t = self.clock.now()
         held = self.node.held
         if persisted is None:
@@ -638,7 +642,7 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
                   stop_on_eof: bool = True, stats_every: float = 0.0, realtime: int = 0,
                   wait_go: bool = False, plant: str | None = None, plant_seed: int = 0,
                   test_faults: bool = False, gossip: bool = True, zenoh_args: Sequence[str] = (),
-                  cache: CacheSettings | None = None, protocol: Sequence[str] = ()) -> list[str]:
+                  cache: CacheSettings | None = None, protocol: Sequence[str] = (), park: bool = True) -> list[str]:
     """The command line of one agent process (used by the launcher and the tests); ``zenoh_args``: its
     ``--zenoh-config``/``--mode`` (`options.zenoh_argv`); ``protocol``: its committee and fast paths
     (`ProtocolChoice.argv`; none: the defaults, derived from the roster)."""
@@ -671,6 +675,8 @@ def agent_command(layout: str | Path, courier: str, roster: Sequence[str], start
         cmd.append("--test-faults")
     if not gossip:
         cmd.append("--no-gossip")
+    if not park:
+        cmd.append("--no-park")
     if cache is not None and not cache.enabled:
         cmd.append("--no-cache")
     elif cache is not None and cache.directory is not None:

@@ -86,6 +86,7 @@ class FleetSpec:
     tls: Path | None = None  # the factory PKI folder (`minifab pki init`): mutual TLS, identity folder tls/<name> each
     per_process: int = 1  # couriers per process: 1 each (the default); K > 1: agent hosts of K (`runtime.host`)
     protocol: ProtocolChoice = field(default_factory=ProtocolChoice)  # committee, lazy held, thrifty (`committee`)
+    park: bool = True  # idle couriers drive to a parking station (False: `minifab agent --no-park`, they stay)
 
 
 def start_spec(place: Any) -> str:
@@ -193,7 +194,7 @@ class Fleet:
                              stats_every=spec.stats_every, realtime=spec.realtime, wait_go=True,
                              plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
                              gossip=spec.gossip, zenoh_args=[*self._zenoh_args(), *self._tls_args(cid)],
-                             cache=self.cache, protocol=self.protocol.argv(self.ids))
+                             cache=self.cache, protocol=self.protocol.argv(self.ids), park=spec.park)
 
     def _host_cmd(self, name: str, first: int, members: Sequence[str]) -> list[str]:
         """The command line of agent host ``name`` (couriers ``members``, the first at index ``first``): its spec
@@ -217,7 +218,7 @@ class Fleet:
                 missions=tuple(missions) if missions is not None else None,
                 seed=spec.seed if spec.missions is None else None, stats_every=spec.stats_every,
                 realtime=spec.realtime, plant=spec.plant, plant_seed=spec.plant_seed, test_faults=spec.test_faults,
-                cache=self.cache, protocol=self.protocol)
+                cache=self.cache, protocol=self.protocol, park=spec.park)
             couriers.append(settings_json(settings, tls_folder=self.identities.get(cid)))
         path = write_spec(self.workdir / f"{name}.json", couriers, realtime=spec.realtime)
         return [sys.executable, "-m", "minifab.agents", "host", str(path)]

@@ -36,7 +36,7 @@ FPS_FLOOR = 10
 @pytest.fixture
 def fleet(tmp_path):
     spec = FleetSpec(layout=bundled_layout("minifactory"), couriers=4, ids=list(STARTS), workdir=tmp_path / "run",
-                     seed=None, missions=MISSIONS, starts=STARTS, monitor=False, realtime=0)
+                     seed=None, missions=MISSIONS, starts=STARTS, monitor=False, realtime=0, park=False)
     fleet = Fleet(spec)
     fleet.start()
     yield fleet
@@ -77,7 +77,8 @@ def test_the_page_follows_a_real_four_courier_run(tmp_path, fleet, view, page, v
     fps = samples[-1]["fps"]
     assert fps >= FPS_FLOOR, f"the page drew {fps} frames in the last second"
     fleet.wait_for(lambda: all(fleet.missions_done(c) >= 1 for c in fleet.ids), 150, "every mission done")
-    # holdings settle once they are parked: the page's picture agrees with the nodes' own (fresh) snapshots, and
+    # holdings settle once they stand still at their mission's station (no parking drive, `--no-park`): the page's
+    # picture agrees with the nodes' own (fresh) snapshots, and
     # everyone has stood still for longer than a trail (3 s), so no trail crosses the areas
     page.wait_for_function("""() => { const v = window.minifabView, f = v.frame, r = f && f.reservations;
         if (!r || Date.now() / 1000 - r.taken > 1.5 || Object.keys(f.couriers).length !== 4) return false;
@@ -136,6 +137,7 @@ def test_the_page_follows_a_real_four_courier_run(tmp_path, fleet, view, page, v
     w, d = layout.courier.footprint
     px = 1.0 / T["s"]  # metres per canvas pixel
     keep_out = [polygons[a].boundary.buffer(3 * px) for a in polygons]  # area outlines
+    keep_out += [shapely.box(*tile).boundary.buffer(3 * px) for tile in layout.tiles]  # tile outlines
     for st in layout.stations:  # marker and its label below it
         keep_out.append(shapely.box(st.pose[0] - 45 * px, st.pose[1] - 22 * px, st.pose[0] + 45 * px,
                                     st.pose[1] + 7 * px))
