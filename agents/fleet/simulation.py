@@ -27,10 +27,12 @@ area held by the node throughout), reservation overlaps both from the records (A
 from __future__ import annotations
 
 import math
+import multiprocessing
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -547,3 +549,19 @@ def committee(ids: list[str], voters: int | tuple[str, ...] | None) -> tuple[str
 
 def simulate_fleet(layout: Layout, config: FleetConfig, **kwargs) -> dict[str, Any]:
     return FleetSim(layout, config, **kwargs).run()
+
+
+def _simulate_file(task: tuple[Path, FleetConfig]) -> dict[str, Any]:
+    from minifab.layouts.loader import load_layout
+
+    path, config = task
+    return FleetSim(load_layout(path), config).run()
+
+
+def simulate_fleets(tasks: Sequence[tuple[Path, FleetConfig]], jobs: int = 1) -> list[dict[str, Any]]:
+    """The summaries of `FleetSim(load_layout(path), config).run()` for every ``(path, config)`` of ``tasks``, in
+    task order; ``jobs`` > 1: in that many spawned worker processes (a run depends only on its layout and config)."""
+    if jobs <= 1 or len(tasks) < 2:
+        return [_simulate_file(task) for task in tasks]
+    with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks))) as pool:
+        return pool.map(_simulate_file, tasks, chunksize=1)

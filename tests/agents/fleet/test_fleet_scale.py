@@ -9,16 +9,21 @@ from __future__ import annotations
 
 import pytest
 
-from minifab.agents.fleet.simulation import FleetConfig, FleetSim
+from minifab.agents.fleet.simulation import FleetConfig, FleetSim, simulate_fleets
 from minifab.layouts.generators import grid_toml
 from minifab.layouts.loader import load_layout
 
+#: The two default-suite runs on the 16 × 16 grid: every courier a voter (8 s), the default committee (30 s).
+RUNS = {"all vote": FleetConfig(couriers=50, sim_seconds=8.0, seed=0, audit="fast", voters=None),
+        "committee": FleetConfig(couriers=50, sim_seconds=30.0, seed=0, audit="fast")}
+
 
 @pytest.fixture(scope="module")
-def big_grid(tmp_path_factory):
+def big_grid_runs(tmp_path_factory):
+    """Both runs at once, in two worker processes (each loads the layout; the summaries do not depend on it)."""
     path = tmp_path_factory.mktemp("grid") / "grid-16x16.toml"
     path.write_text(grid_toml(16, 16))
-    return load_layout(path)
+    return dict(zip(RUNS, simulate_fleets([(path, config) for config in RUNS.values()], jobs=2), strict=True))
 
 
 @pytest.fixture(scope="module")
@@ -41,17 +46,15 @@ def check(summary, seconds):
           f"wall {summary['wall_seconds']} s")
 
 
-def test_fifty_couriers_safe_and_moving(big_grid):
-    seconds = 8.0
-    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast",
-                                             voters=None)).run()
+def test_fifty_couriers_safe_and_moving(big_grid_runs):
+    summary = big_grid_runs["all vote"]
     assert len(summary["voters"]) == 50
-    check(summary, seconds)
+    check(summary, RUNS["all vote"].sim_seconds)
 
 
-def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid):
-    seconds = 30.0
-    summary = FleetSim(big_grid, FleetConfig(couriers=50, sim_seconds=seconds, seed=0, audit="fast")).run()
+def test_fifty_couriers_with_a_committee_safe_and_moving(big_grid_runs):
+    summary = big_grid_runs["committee"]
+    seconds = RUNS["committee"].sim_seconds
     assert summary["voters"] == ["C1", "C19", "C28", "C37", "C46"]  # the default: `default_committee`, as real agents
     assert summary["occupancy"]["non_members"]["nonempty"] > 0  # the 45 others plan with the committee's views
     check(summary, seconds)
