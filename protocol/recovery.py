@@ -213,6 +213,9 @@ class Resync:
         ctx.batch.set_meta("recovering", 1)
         ctx.must_commit = True
         ctx.counters["lost_state"] += 1
+        for own in self._requester.own.values():  # maybe held (lazy, or kept pending): this voter's "queued" for it
+            if own.state is RequestState.PENDING and own.recovering:  # proves nothing, the vote may be the one lost
+                own.forgot = True
         _log.warning(
             "%s: %s: the voter abstains and requests are refused until every peer told what it lost", ctx.node_id, why
         )
@@ -368,8 +371,12 @@ class Resync:
         for answer in self._answers.values() if votes else ():  # (maybe) held elsewhere: a grant here
             for rid, ts, areas in answer.held:
                 voter.install(rid, answer.sender, ts, areas, now)
-            for rid, ts, areas in answer.maybe:  # no vote was lost here (the check passed): it may vote for it
-                voter.install(rid, answer.sender, ts, areas, now)
+            for rid, ts, areas in answer.maybe:  # no vote was lost here (the check passed): it may vote for it,
+                # unless it conflicts with this courier's own maybe-held request, which a rollback the check cannot
+                # see (one that took only this node's vote for its own request) may hide: then silent (`_contested`)
+                mine = any(self._conflicts.sets_conflict(areas, o.areas) for o in requester.own.values()
+                           if o.recovering and o.state is RequestState.PENDING)
+                voter.install(rid, answer.sender, ts, areas, now, silent=mine)
         self._release_unbacked(now)
         by = self._granting()
         # this voter's own vote may be lost (a rollback); a removed voter's is not counted here: a rollback together
