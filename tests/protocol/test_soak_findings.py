@@ -59,3 +59,32 @@ def test_an_answer_to_the_previous_start_does_not_end_the_start_check(manual) ->
     rid = cluster.request("x", {"A"})
     cluster.settle(rounds=20)
     assert Granted(rid, frozenset({"A"})) in cluster.events["x"]
+
+
+def test_a_recovery_counts_no_queued_of_its_own_voter_for_its_maybe_held_request(manual) -> None:
+    """x holds A on a lazy grant (its record on disk still "pending"), then votes for z's C; its store is rolled back
+    to before that vote. The check finds the lost vote number and x recovers: its voter forgot what it granted, so
+    its own "queued" for A proves nothing (``forgot``), and A stays x's (review of the soak fixes, point A)."""
+    from minifab.protocol.config import NodeConfig
+
+    cluster = manual(XYZ, ConflictRelation(["A", "B", "C"], [("A", "B")]), NodeConfig(lazy_held=True))
+    rid = cluster.request("x", {"A"})
+    cluster.take("x", cluster.nodes["x"].flush(cluster.now))
+    cluster.deliver_all()
+    assert cluster.nodes["x"].held == {"A"}
+    backup = cluster.stores["x"].snapshot()
+    assert backup.own[rid]["state"] == "pending"  # lazy: "held" is not on disk yet
+    cluster.request("z", {"C"})
+    cluster.deliver_all()  # x votes for z's C: a vote number the backup does not have
+    cluster.crash("x")
+    cluster.stores["x"].restore(backup)
+    cluster.boot("x", check=True)  # the check finds the lost vote and turns into a recovery
+    x = cluster.nodes["x"]
+    assert x.counters["lost_state"] == 1
+    assert x.recovering == {rid: frozenset({"A"})} and x._requester.own[rid].forgot
+    rival = cluster.request("y", {"B"})
+    for _ in range(40):  # x is in A throughout: B is never y's
+        cluster.deliver_all()
+        assert rival not in {g.request_id for g in cluster.events["y"] if isinstance(g, Granted)}
+        cluster.tick_all(0.05)
+    assert "A" in x.held
