@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 import gc
 import json
 import logging
@@ -62,7 +61,7 @@ import zenoh
 from minifab.agents import recording as rec
 from minifab.agents.brain.actions import BrainOutput, ReleaseAreas, RequestAreas, WithdrawRequest
 from minifab.agents.brain.brain import CourierBrain
-from minifab.agents.brain.config import DEFAULT_CONFIG
+from minifab.agents.brain.config import BrainConfig
 from minifab.agents.brain.plant import plant_courier_brain
 from minifab.agents.errors import InputError
 from minifab.agents.planning.missions import RandomMissions, ScriptedMissions
@@ -388,11 +387,9 @@ class Agent:
         if persisted is not None:
             self.counters.update(missions_started=persisted.missions_started, missions_done=persisted.missions_done)
         missions = CountingMissions(mission_source(layout, settings, persisted), self.counters)
-        config = dataclasses.replace(DEFAULT_CONFIG, park=settings.park)
-        if self.plant_layout is not None:
-            brain = plant_courier_brain(self.plant_layout, self.id, missions, config=config)
-        else:
-            brain = CourierBrain(layout, self.id, missions, control_period=settings.dt, config=config)
+        config = BrainConfig(park=settings.park)  # the defaults, but for parking (`--no-park`)
+        brain = (plant_courier_brain(self.plant_layout, self.id, missions, config=config) if self.plant_layout
+                 else CourierBrain(layout, self.id, missions, control_period=settings.dt, config=config))
         t = self.clock.now()
         held = self.node.held
         if persisted is None:
