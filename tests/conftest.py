@@ -74,7 +74,10 @@ class AgentLines:
             found = self.cond.wait_for(
                 lambda: any(e["event"] == event for e in self.lines) or self.popen.poll() is not None, timeout)
             matches = [e for e in self.lines if e["event"] == event]
-        assert found and matches, f"no {event!r} line (exit {self.popen.poll()}): {self.stderr()[-2000:]}"
+            seen = [e["event"] for e in self.lines][-12:]
+        who = self.popen.args[self.popen.args.index("--id") + 1] if "--id" in self.popen.args else "?"
+        assert found and matches, (f"{who}: no {event!r} line after {timeout:g} s (exit {self.popen.poll()}; lines so "
+                                   f"far {seen}): {self.stderr()[-2000:]}")
         return matches[0]
 
     def send(self, line: str) -> None:
