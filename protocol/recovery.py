@@ -368,14 +368,14 @@ class Resync:
         """
         ctx, requester, voter, quorum = self._ctx, self._requester, self._voter, self._m.quorum
         votes = self._m.is_voter
+        own_maybe = voter.own_maybe()  # this courier's own maybe-held requests
         for answer in self._answers.values() if votes else ():  # (maybe) held elsewhere: a grant here
             for rid, ts, areas in answer.held:
                 voter.install(rid, answer.sender, ts, areas, now)
             for rid, ts, areas in answer.maybe:  # no vote was lost here (the check passed): it may vote for it,
                 # unless it conflicts with this courier's own maybe-held request, which a rollback the check cannot
                 # see (one that took only this node's vote for its own request) may hide: then silent (`_contested`)
-                mine = any(self._conflicts.sets_conflict(areas, o.areas) for o in requester.own.values()
-                           if o.recovering and o.state is RequestState.PENDING)
+                mine = any(self._conflicts.sets_conflict(areas, theirs) for theirs in own_maybe)
                 voter.install(rid, answer.sender, ts, areas, now, silent=mine)
         self._release_unbacked(now)
         by = self._granting()
