@@ -21,7 +21,7 @@ import logging
 import multiprocessing
 import random
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 from minifab.protocol.config import NodeConfig, default_committee
@@ -476,13 +476,14 @@ def _run_task(task: tuple[int, ScenarioConfig]) -> SimResult:
     return run_seed(*task)
 
 
-def run_seeds(tasks: Sequence[tuple[int, ScenarioConfig]], jobs: int = 1) -> list[SimResult]:
-    """`run_seed` for every ``(seed, config)`` of ``tasks``, in task order; ``jobs`` > 1: in that many worker
-    processes (spawned: a run depends only on its seed and config, so the results are the same)."""
+def run_seeds(tasks: Sequence[tuple[int, ScenarioConfig]], jobs: int = 1) -> Iterator[SimResult]:
+    """`run_seed` for every ``(seed, config)`` of ``tasks``, yielded in task order as they finish; ``jobs`` > 1: in
+    that many worker processes (spawned: a run depends only on its seed and config, so the results are the same)."""
     if jobs <= 1 or len(tasks) < 2:
-        return [run_seed(*task) for task in tasks]
+        yield from (run_seed(*task) for task in tasks)
+        return
     with multiprocessing.get_context("spawn").Pool(min(jobs, len(tasks))) as pool:
-        return pool.map(_run_task, tasks, chunksize=max(1, min(64, len(tasks) // (8 * jobs))))
+        yield from pool.imap(_run_task, tasks, chunksize=max(1, min(64, len(tasks) // (8 * jobs))))
 
 
 def _views_converged(cluster: Cluster, voters: list[str] | None) -> list[str]:

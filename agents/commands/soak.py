@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import multiprocessing
 import resource
 import statistics
 import sys
@@ -20,7 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from minifab.agents.errors import InputError
-from minifab.protocol.soak import SCENARIOS, SimResult, run_seed, scenario_for, uncontended_messages
+from minifab.protocol.soak import SCENARIOS, SimResult, run_seeds, scenario_for, uncontended_messages
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,22 +52,13 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _one(task: tuple[int, str]) -> tuple[int, str, SimResult]:
-    """One seed in a worker process (or in this one)."""
-    seed, profile = task
-    logging.getLogger("minifab.protocol").setLevel(logging.ERROR)
-    family, config = scenario_for(profile, seed)
-    return seed, family, run_seed(seed, config)
-
-
 def _results(args: argparse.Namespace) -> Iterator[tuple[int, str, SimResult]]:
-    """Every seed's result, in seed order (``--jobs`` worker processes, or this process alone)."""
-    tasks = [(seed, args.profile) for seed in range(args.first_seed, args.first_seed + args.seeds)]
-    if args.jobs == 1:
-        yield from map(_one, tasks)
-        return
-    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-        yield from pool.imap(_one, tasks, chunksize=max(1, min(64, args.seeds // (8 * args.jobs))))
+    """Every seed's result, in seed order (``--jobs`` worker processes, or this process alone: `run_seeds`)."""
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    scenarios = [scenario_for(args.profile, seed) for seed in seeds]
+    results = run_seeds([(seed, config) for seed, (_, config) in zip(seeds, scenarios, strict=True)], args.jobs)
+    for seed, (family, _), result in zip(seeds, scenarios, results, strict=True):
+        yield seed, family, result
 
 
 def run(args: argparse.Namespace) -> int:

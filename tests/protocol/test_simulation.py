@@ -83,7 +83,7 @@ def test_other_scenario_families_are_safe_and_live(seeded, family: str, seeds: i
 
 def test_worker_processes_give_the_same_runs_as_one_process() -> None:
     tasks = [(seed, SCENARIOS[family]) for seed, family in ((1, "default"), (10_003, "lazy"), (10_004, "faulty"))]
-    assert run_seeds(tasks, jobs=2) == [run_seed(*task) for task in tasks]
+    assert list(run_seeds(tasks, jobs=2)) == [run_seed(*task) for task in tasks]
 
 
 def test_ci_runs_at_least_2000_seeds() -> None:
